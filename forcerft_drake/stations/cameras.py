@@ -1,0 +1,52 @@
+"""RGB cameras rendered by RenderEngineVtk (R1: I_ext, I_wrist)."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import (
+    ClippingRange,
+    ColorRenderCamera,
+    DepthRange,
+    DepthRenderCamera,
+    RenderCameraCore,
+)
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import LeafSystem
+from pydrake.systems.sensors import CameraInfo, ImageRgb8U, ImageRgba8U, RgbdSensor
+
+RENDERER = "vtk"
+
+
+def make_rgbd_sensor(parent_frame_id, X_parent_camera: RigidTransform, width: int,
+                     height: int, fov_y: float) -> RgbdSensor:
+    core = RenderCameraCore(RENDERER, CameraInfo(width, height, fov_y),
+                            ClippingRange(0.01, 3.0), RigidTransform())
+    return RgbdSensor(parent_frame_id, X_parent_camera, ColorRenderCamera(core, False),
+                      DepthRenderCamera(core, DepthRange(0.02, 2.5)))
+
+
+class RgbaToRgb(LeafSystem):
+    """Drops the alpha channel: ``rgba`` (ImageRgba8U) in, ``rgb`` (ImageRgb8U) out."""
+
+    def __init__(self, width: int, height: int):
+        super().__init__()
+        self.DeclareAbstractInputPort("rgba", AbstractValue.Make(ImageRgba8U(width, height)))
+        self.DeclareAbstractOutputPort(
+            "rgb", lambda: AbstractValue.Make(ImageRgb8U(width, height)), self._calc)
+
+    def _calc(self, context, output):
+        rgba = self.get_input_port(0).Eval(context)
+        image = output.get_mutable_value()
+        image.mutable_data[:] = np.asarray(rgba.data)[:, :, :3]
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> RigidTransform:
+    """Camera pose (Drake camera frame: +z forward, +y down) looking from eye at target."""
+    eye = np.asarray(eye, float)
+    z = np.asarray(target, float) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, float))
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return RigidTransform(RotationMatrix(np.column_stack([x, y, z])), eye)

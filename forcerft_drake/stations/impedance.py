@@ -1,0 +1,223 @@
+"""Cartesian impedance control of the simulated FR3, with the robot's own protective stop.
+
+This is the simulated counterpart of franky's Cartesian impedance motion on the real robot:
+the 10 Hz TCP target is accepted (R4), approached by a reference that moves at bounded speed
+(interpolation), and the reference-to-measured error is clipped before the stiffness acts
+(error clipping as in SERL), so a distant target can never command a large force.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.eigen_geometry import AngleAxis, Quaternion
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.systems.framework import LeafSystem
+
+from forcerft_drake.model_files import MAX_HALF_WIDTH
+from forcerft_drake.stations.kinematics import Q_HOME, ArmModel, pose_error, pose_to_vector
+
+# Layout of the `command_status` vector (DESIGN.md port contract).
+STATUS_ACCEPTED = slice(0, 7)  # accepted absolute TCP target (x y z r p y) + gripper width
+STATUS_REJECTED = 7  # 1 if the latest target was rejected (the previous one is held)
+STATUS_PROTECTIVE_STOP = 8  # 1 once a protective stop has latched
+STATUS_STOP_CAUSE = 9  # StopCause code
+STATUS_SIZE = 10
+
+
+class StopCause:
+    NONE, FORCE, TORQUE, WORKSPACE, JOINT_LIMIT = 0, 1, 2, 3, 4
+    NAMES = {0: "none", 1: "force", 2: "torque", 3: "workspace", 4: "joint_limit"}
+
+
+@dataclass
+class ImpedanceParams:
+    translational_stiffness: float = 1000.0  # N/m
+    rotational_stiffness: float = 40.0  # N m/rad
+    damping_ratio: float = 1.0
+    max_translation_error: float = 0.02  # m; the most the stiffness ever sees (SERL clip)
+    max_rotation_error: float = 0.25  # rad
+    max_reference_speed: float = 0.25  # m/s of the interpolated reference
+    max_reference_angular_speed: float = 1.5  # rad/s
+    nullspace_stiffness: float = 5.0
+    max_gripper_speed: float = 0.15  # m/s of the commanded opening
+    # Protective stop, as the real robot's reflexes (R29: a protective stop fails the trial).
+    max_force: float = 60.0  # N, magnitude of the compensated wrist force
+    max_torque: float = 8.0  # N m about the TCP
+    workspace_lower: list[float] = field(default_factory=lambda: [0.2, -0.45, -0.02])
+    workspace_upper: list[float] = field(default_factory=lambda: [0.85, 0.45, 0.7])
+    stop_check_period: float = 0.01  # s between wrench checks
+
+
+class CartesianImpedanceController(LeafSystem):
+    """Torque command for the arm and desired finger state for the gripper.
+
+    Inputs: ``arm_state`` (q, v of the 7 joints), ``finger_state`` (q, v of 2 fingers),
+    ``tcp_target`` (6, absolute pose x y z roll pitch yaw in the base frame), ``gripper_target``
+    (1, opening width in m), ``wrench`` (6, compensated wrist wrench at the TCP, base frame).
+    Outputs: ``arm_torque`` (7), ``finger_desired_state`` (4), ``command_status``
+    (STATUS_SIZE). All outputs are discrete state: the controller runs at the plant step, as a
+    real 1 kHz loop does, so nothing here feeds through.
+    """
+
+    def __init__(self, time_step: float, params: ImpedanceParams | None = None):
+        super().__init__()
+        self.params = params or ImpedanceParams()
+        self.time_step = time_step
+        self._model = ArmModel()
+        self._stop_check_every = max(1, round(self.params.stop_check_period / time_step))
+
+        self._arm_state = self.DeclareVectorInputPort("arm_state", 14)
+        self._finger_state = self.DeclareVectorInputPort("finger_state", 4)
+        self._tcp_target = self.DeclareVectorInputPort("tcp_target", 6)
+        self._gripper_target = self.DeclareVectorInputPort("gripper_target", 1)
+        self._wrench = self.DeclareVectorInputPort("wrench", 6)
+
+        self._torque_index = self.DeclareDiscreteState(7)
+        self._finger_index = self.DeclareDiscreteState(4)
+        self._status_index = self.DeclareDiscreteState(STATUS_SIZE)
+        # Reference pose (x y z, quaternion w x y z) and the step counter for wrench checks.
+        self._reference_index = self.DeclareDiscreteState(8)
+
+        self.DeclareStateOutputPort("arm_torque", self._torque_index)
+        self.DeclareStateOutputPort("finger_desired_state", self._finger_index)
+        self.DeclareStateOutputPort("command_status", self._status_index)
+
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
+        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
+
+    # -- helpers ----------------------------------------------------------------------------
+    def _measure(self, context):
+        x = self._arm_state.Eval(context)
+        fingers = self._finger_state.Eval(context)
+        self._model.set(x[:7], fingers[:2])
+        return x[:7], x[7:], fingers
+
+    def _gripper_command(self, context, previous_width: float, stopped: bool) -> float:
+        target = float(self._gripper_target.Eval(context)[0])
+        if stopped or not np.isfinite(target):
+            return previous_width
+        target = float(np.clip(target, 0.0, 2 * MAX_HALF_WIDTH))
+        step = self.params.max_gripper_speed * self.time_step
+        return previous_width + float(np.clip(target - previous_width, -step, step))
+
+    def _initialize(self, context, discrete_state):
+        q, _, fingers = self._measure(context)
+        X = self._model.tcp_pose()
+        quat = X.rotation().ToQuaternion().wxyz()
+        width = float(np.clip(self._gripper_target.Eval(context)[0], 0, 2 * MAX_HALF_WIDTH))
+        status = np.zeros(STATUS_SIZE)
+        status[STATUS_ACCEPTED] = np.concatenate([pose_to_vector(X), [width]])
+        discrete_state.set_value(self._torque_index, self._model.gravity_torque())
+        discrete_state.set_value(self._finger_index, [width / 2, width / 2, 0, 0])
+        discrete_state.set_value(self._status_index, status)
+        discrete_state.set_value(
+            self._reference_index, np.concatenate([X.translation(), quat, [0.0]]))
+
+    def _check_protective_stop(self, context, q, p_tcp, counter) -> int:
+        p = self.params
+        if np.any(p_tcp < p.workspace_lower) or np.any(p_tcp > p.workspace_upper):
+            return StopCause.WORKSPACE
+        if np.any(q < self._model.arm_q_lower) or np.any(q > self._model.arm_q_upper):
+            return StopCause.JOINT_LIMIT
+        if counter % self._stop_check_every == 0:
+            w = self._wrench.Eval(context)
+            if np.linalg.norm(w[:3]) > p.max_force:
+                return StopCause.FORCE
+            if np.linalg.norm(w[3:]) > p.max_torque:
+                return StopCause.TORQUE
+        return StopCause.NONE
+
+    # -- the 1 kHz-style loop ---------------------------------------------------------------
+    def _update(self, context, discrete_state):
+        p = self.params
+        q, v, _ = self._measure(context)
+        status = context.get_discrete_state(self._status_index).value().copy()
+        reference = context.get_discrete_state(self._reference_index).value().copy()
+        counter = int(reference[7]) + 1
+        X_measured = self._model.tcp_pose()
+        X_reference = RigidTransform(_quat(reference[3:7]), reference[:3])
+        stopped = status[STATUS_PROTECTIVE_STOP] > 0.5
+
+        if not stopped:
+            cause = self._check_protective_stop(context, q, X_measured.translation(), counter)
+            if cause != StopCause.NONE:
+                stopped = True
+                status[STATUS_PROTECTIVE_STOP] = 1.0
+                status[STATUS_STOP_CAUSE] = cause
+                X_reference = X_measured  # brake where the reflex fired
+
+        if not stopped:
+            target = self._tcp_target.Eval(context)
+            if np.all(np.isfinite(target)):
+                status[STATUS_ACCEPTED.start:STATUS_ACCEPTED.start + 6] = target
+                status[STATUS_REJECTED] = 0.0
+            else:
+                status[STATUS_REJECTED] = 1.0  # hold the previous accepted target (R4)
+            X_target = RigidTransform(RollPitchYaw(status[3:6]), status[:3])
+            X_reference = _step_towards(
+                X_reference, X_target,
+                p.max_reference_speed * self.time_step,
+                p.max_reference_angular_speed * self.time_step)
+
+        width = self._gripper_command(context, 2 * context.get_discrete_state(
+            self._finger_index).value()[0], stopped)
+        status[6] = width
+
+        error = pose_error(X_reference, X_measured)
+        error[:3] = _clip_norm(error[:3], p.max_translation_error)
+        error[3:] = _clip_norm(error[3:], p.max_rotation_error)
+        J = self._model.tcp_jacobian()  # rows [w; v]
+        twist = J @ v
+        # Damping designed on the operational-space inertia, per block (rotation, translation):
+        # D = 2 zeta sqrt(k) Lambda_block^1/2, so the TCP is near critically damped anywhere
+        # in the workspace. Cross terms between the blocks are left out: at a 2 ms explicit
+        # step they push the light wrist joints past the stability limit.
+        M = self._model.mass_matrix()
+        Lambda = np.linalg.inv(J @ np.linalg.solve(M, J.T) + 1e-6 * np.eye(6))
+        D = np.zeros((6, 6))
+        for block, k in ((slice(0, 3), p.rotational_stiffness),
+                         (slice(3, 6), p.translational_stiffness)):
+            evals, evecs = np.linalg.eigh(Lambda[block, block])
+            D[block, block] = (2 * p.damping_ratio * np.sqrt(k)) * (
+                evecs @ np.diag(np.sqrt(np.maximum(evals, 0.0))) @ evecs.T)
+        stiffness = np.repeat([p.rotational_stiffness, p.translational_stiffness], 3)
+        e = np.concatenate([error[3:], error[:3]])
+        F = stiffness * e - D @ twist
+        tau = J.T @ F + self._model.gravity_torque()
+        # Posture in the null space keeps the redundant elbow from drifting.
+        J_pinv_T = np.linalg.pinv(J.T, rcond=1e-3)
+        nullspace = np.eye(7) - J.T @ J_pinv_T
+        k0 = p.nullspace_stiffness
+        tau += nullspace @ (k0 * (Q_HOME - q) - 2 * np.sqrt(k0) * v)
+        tau = np.clip(tau, -self._model.arm_effort, self._model.arm_effort)
+
+        quat = X_reference.rotation().ToQuaternion().wxyz()
+        discrete_state.set_value(self._torque_index, tau)
+        discrete_state.set_value(self._finger_index, [width / 2, width / 2, 0.0, 0.0])
+        discrete_state.set_value(self._status_index, status)
+        discrete_state.set_value(
+            self._reference_index, np.concatenate([X_reference.translation(), quat, [counter]]))
+
+
+def _quat(wxyz):
+    q = np.asarray(wxyz, dtype=float)
+    return Quaternion(q / np.linalg.norm(q))
+
+
+def _clip_norm(x: np.ndarray, limit: float) -> np.ndarray:
+    n = np.linalg.norm(x)
+    return x if n <= limit else x * (limit / n)
+
+
+def _step_towards(X_from: RigidTransform, X_to: RigidTransform, max_step: float,
+                  max_angle: float) -> RigidTransform:
+    err = pose_error(X_to, X_from)
+    dp = _clip_norm(err[:3], max_step)
+    dw = _clip_norm(err[3:], max_angle)
+    angle = np.linalg.norm(dw)
+    R = X_from.rotation()
+    if angle > 1e-12:
+        R = RotationMatrix(AngleAxis(angle, dw / angle)) @ R
+    return RigidTransform(R, X_from.translation() + dp)

@@ -1,0 +1,143 @@
+"""What every task provides: scene, seeded initial states, success predicate (R28, R29),
+language instruction, and the scripted controllers that drive the station's ports."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import LeafSystem
+
+from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
+
+
+@dataclass
+class InitialState:
+    """One draw of a task's initial-state distribution; plain numbers so it can go to JSON."""
+
+    seed: int
+    tcp_pose: list[float]  # x y z r p y of the TCP at t = 0
+    gripper_width: float  # finger opening at t = 0 (closed on the held object)
+    gripper_command: float  # commanded opening at t = 0
+    objects: dict[str, list[float]] = field(default_factory=dict)  # name -> x y z r p y
+    params: dict[str, Any] = field(default_factory=dict)  # task-specific (grasp, noise, marks)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class Task(ABC):
+    """A task builds its scene into the station's plant and judges its outcome."""
+
+    name: str
+    instruction: str
+    time_limit: float  # s (R29)
+    # "lagged": at a 2 ms step SAP's regularized friction lets a pinch grasp creep (a held
+    # ring tips over within seconds); lagged holds it and keeps sliding contact smooth.
+    contact_approximation: str = "lagged"
+
+    @abstractmethod
+    def sample_initial_state(self, seed: int) -> InitialState:
+        """Deterministic in ``seed``."""
+
+    @abstractmethod
+    def add_scene(self, plant, init: InitialState) -> dict | None:
+        """Add and weld the fixtures, add the free objects (before Finalize). May return
+        per-episode handles (geometry ids...) that the station keeps as ``task_extras``."""
+
+    def add_systems(self, builder, station_parts) -> dict[str, Any]:
+        """Task-specific systems inside the station (e.g. whiteboard marks); returns ports
+        to export by name."""
+        return {}
+
+    def set_initial_state(self, station, context, init: InitialState) -> None:
+        """Free objects to their initial poses (the station sets the robot)."""
+        plant = station.plant
+        plant_context = plant.GetMyMutableContextFromRoot(context)
+        for name, pose in init.objects.items():
+            body = plant.GetBodyByName(name)
+            if body.is_floating_base_body():
+                plant.SetFreeBodyPose(plant_context, body, vector_to_pose(pose))
+
+    @abstractmethod
+    def task_state(self, station, context) -> dict[str, Any]:
+        """Privileged task state (numbers only) read from the simulation."""
+
+    @abstractmethod
+    def is_success(self, state: dict[str, Any]) -> bool:
+        """The completion predicate of R28 on a task state (time limit and protective stop
+        are judged by the episode runner, R29)."""
+
+    @abstractmethod
+    def make_controller(self, kind: str, init: InitialState) -> LeafSystem:
+        """'expert' (force feedback), 'nominal' (no force feedback) or 'idle'."""
+
+    def after_advance(self, station, context) -> None:
+        """Called by the episode loop between simulator advances (root context): the place
+        for changes a system may not make itself, such as removing wiped-off geometry."""
+
+    def connect_controller(self, builder, station, controller) -> None:
+        """Wire privileged inputs of a scripted controller, if it has any."""
+
+
+def body_pose(plant, plant_context, name: str) -> RigidTransform:
+    return plant.EvalBodyPoseInWorld(plant_context, plant.GetBodyByName(name))
+
+
+# ---------------------------------------------------------------------------------------------
+class ScriptedController(LeafSystem):
+    """Base of the scripted task controllers: decides at 10 Hz through the policy's ports.
+
+    Inputs ``tcp_state`` (7) and ``wrench`` (6); outputs ``tcp_target`` (6) and
+    ``gripper_target`` (1). The command is discrete state; the controller's memory (phase,
+    search progress) is an abstract state, so a Simulator context holds everything.
+    Subclasses implement ``decide(t, s, w, memory) -> (pose6, width)``; ``memory`` is a dict
+    they may mutate.
+    """
+
+    period = 0.1
+
+    def __init__(self, init: InitialState):
+        super().__init__()
+        self.init = init
+        self._tcp_state = self.DeclareVectorInputPort("tcp_state", 7)
+        self._wrench = self.DeclareVectorInputPort("wrench", 6)
+        command = np.concatenate([init.tcp_pose, [init.gripper_command]])
+        self._command = self.DeclareDiscreteState(command)
+        self._memory = self.DeclareAbstractState(AbstractValue.Make({}))
+        self.DeclareVectorOutputPort("tcp_target", 6, self._calc_target,
+                                     {self.discrete_state_ticket(self._command)})
+        self.DeclareVectorOutputPort("gripper_target", 1, self._calc_gripper,
+                                     {self.discrete_state_ticket(self._command)})
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, 0.0, self._tick)
+
+    def _calc_target(self, context, output):
+        output.SetFromVector(context.get_discrete_state(self._command).value()[:6])
+
+    def _calc_gripper(self, context, output):
+        output.SetFromVector(context.get_discrete_state(self._command).value()[6:])
+
+    def _tick(self, context, state):
+        memory = dict(context.get_abstract_state(self._memory).get_value())
+        s = self._tcp_state.Eval(context)
+        w = self._wrench.Eval(context)
+        pose, width = self.decide(context.get_time(), s, w, memory, context)
+        if isinstance(pose, RigidTransform):
+            pose = pose_to_vector(pose)
+        state.get_mutable_discrete_state(self._command).set_value(
+            np.concatenate([pose, [width]]))
+        state.get_mutable_abstract_state(self._memory).set_value(memory)
+
+    def decide(self, t, s, w, memory, context):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class IdleController(ScriptedController):
+    """The do-nothing baseline: holds the initial pose and grasp."""
+
+    def decide(self, t, s, w, memory, context):
+        return np.asarray(self.init.tcp_pose), self.init.gripper_command

@@ -1,0 +1,165 @@
+"""What plug insertion and ring-on-peg share: a held object that must go down over or into a
+fixture with sub-millimetre to millimetre clearance, then be released (R28).
+
+The scripted controllers see what a real set-up would: the measured TCP state, the wrist
+wrench, and a *noisy* initial perception of the fixture pose and of the object's pose in the
+grasp (``InitialState.params['perceived']``). With clearances below the perception error the
+first descent usually lands on the rim; the expert then finds the opening with a force-regulated
+spiral search and complies to side forces while inserting. The nominal controller uses the same
+perception and the same waypoints but never reads the wrench.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+
+from forcerft_drake.stations.kinematics import vector_to_pose
+from forcerft_drake.tasks.base import ScriptedController
+
+APPROACH_HEIGHT = 0.03  # m above the entry, where the descent starts
+MAX_STEP = 0.015  # m per 0.1 s decision: 15 cm/s, smooth enough to record
+DESCENT_STEP = 0.002  # m per decision near contact (2 cm/s)
+CONTACT_FORCE = 4.0  # N of +z reaction that means "touching"
+SEARCH_PRESS = (2.5, 7.0)  # N band the spiral search keeps the press force in
+SEARCH_SPEED = 0.0015  # m of arc per decision
+RELEASE_WIDTH = 0.075
+
+
+def grasp_transform(params: dict) -> RigidTransform:
+    """X_TCP_object from grasp offsets (dx along the pads, dz along the fingers, tilt about
+    the closing axis) and the object's reference depth below the TCP."""
+    return RigidTransform(RotationMatrix.MakeYRotation(params["tilt"]),
+                          [params["dx"], 0.0, params["depth"] + params["dz"]])
+
+
+def down_pose(xyz, yaw: float) -> RigidTransform:
+    """Object frame upright in world (its z down, like the TCP's), rotated by yaw."""
+    return RigidTransform(RollPitchYaw(np.pi, 0.0, yaw), xyz)
+
+
+class InsertionController(ScriptedController):
+    """Scripted insertion; ``use_force=False`` is the nominal baseline (no force feedback).
+
+    The object's reference point (its bottom centre) is driven to ``goal`` (the bottom of the
+    hole, or the peg base), entering through the opening at height ``entry_z``. ``symmetry``
+    is the object's rotational symmetry about the vertical (4 for a square plug, 0 for a ring).
+    """
+
+    def __init__(self, init, use_force: bool, symmetry: int, release_width: float = 0.075,
+                 settle_time: float = 3.0):
+        super().__init__(init)
+        self.use_force = use_force
+        perceived = init.params["perceived"]
+        self.X_tcp_obj = grasp_transform(perceived["grasp"])
+        fixture = np.asarray(perceived["fixture"])  # x y z(entry top) yaw of the opening
+        self.goal_xy = fixture[:2]
+        self.entry_z = fixture[2]
+        self.goal_z = init.params["goal_depth_z"] + fixture[2] - init.params["entry_z"]
+        self.yaw = self._closest_yaw(fixture[3], init.tcp_pose[5], symmetry)
+        self.release_width = release_width
+        self.settle_time = settle_time
+
+    @staticmethod
+    def _closest_yaw(fixture_yaw: float, current_yaw: float, symmetry: int) -> float:
+        if symmetry == 0:
+            return current_yaw
+        step = 2 * np.pi / symmetry
+        k = np.round((current_yaw - fixture_yaw) / step)
+        return fixture_yaw + k * step
+
+    def tcp_for(self, obj_xyz) -> RigidTransform:
+        return down_pose(obj_xyz, self.yaw) @ self.X_tcp_obj.inverse()
+
+    def obj_from_tcp(self, s) -> np.ndarray:
+        return (vector_to_pose(s[:6]) @ self.X_tcp_obj).translation()
+
+    def _toward(self, s, goal_tcp: RigidTransform, step: float) -> RigidTransform:
+        """Bounded step from the measured pose to the goal (commands stay continuous)."""
+        p = s[:3]
+        d = goal_tcp.translation() - p
+        n = np.linalg.norm(d)
+        if n > step:
+            d *= step / n
+        return RigidTransform(goal_tcp.rotation(), p + d)
+
+    def decide(self, t, s, w, memory, context):
+        phase = memory.setdefault("phase", "approach")
+        obj = self.obj_from_tcp(s)
+        fz = w[2]
+        closed = self.init.gripper_command
+        if phase == "approach":
+            goal = np.array([*self.goal_xy, self.entry_z + APPROACH_HEIGHT])
+            target = self._toward(s, self.tcp_for(goal), MAX_STEP)
+            if np.linalg.norm(obj - goal) < 0.002:
+                memory.update(phase="descend", z_cmd=float(goal[2]), t_phase=t)
+            return target, closed
+        if phase == "descend":
+            z_cmd = memory["z_cmd"] - DESCENT_STEP
+            floor = self.goal_z - 0.004
+            memory["z_cmd"] = z_cmd = max(z_cmd, floor)
+            target = self.tcp_for([*self.goal_xy, z_cmd])
+            if self.use_force:
+                if obj[2] < self.entry_z - 0.004:
+                    memory.update(phase="insert", t_phase=t, xy=list(self.goal_xy),
+                                  best_z=float(obj[2]), t_progress=t)
+                elif fz > CONTACT_FORCE:
+                    memory.update(phase="search", t_phase=t, theta=0.0,
+                                  contact_z=float(obj[2]), press=0.006)
+            elif t - memory["t_phase"] > self.settle_time:
+                memory.update(phase="release", t_phase=t)
+            return target, closed
+        if phase == "search":
+            return self._search(t, obj, fz, memory), closed
+        if phase == "insert":
+            return self._insert(t, obj, w, memory), closed
+        if phase == "release":
+            if s[6] > self.release_width - 0.01 or t - memory["t_phase"] > 1.5:
+                memory.update(phase="retreat", t_phase=t)
+            return vector_to_pose(memory.setdefault("hold", list(s[:6]))), self.release_width
+        # retreat: straight up
+        hold = vector_to_pose(memory.get("hold", list(s[:6])))
+        up = RigidTransform(hold.rotation(), hold.translation() + [0, 0, 0.06])
+        return self._toward(s, up, 0.01), self.release_width
+
+    def _search(self, t, obj, fz, memory) -> RigidTransform:
+        """Archimedean spiral around the perceived opening, pressing within a force band."""
+        if obj[2] < memory["contact_z"] - 0.003:
+            memory.update(phase="insert", t_phase=t, xy=list(obj[:2]), best_z=float(obj[2]),
+                          t_progress=t)
+            return self.tcp_for([*obj[:2], obj[2] - 0.004])
+        pitch = 0.0007  # m per turn, below twice the clearance
+        theta = memory["theta"]
+        r = pitch * theta / (2 * np.pi)
+        theta += SEARCH_SPEED / max(r, 0.0008)
+        if r > 0.009:  # searched the whole uncertainty disc: start over
+            theta = 0.0
+        memory["theta"] = theta
+        r = pitch * theta / (2 * np.pi)
+        if fz > SEARCH_PRESS[1]:
+            memory["press"] = max(0.0, memory["press"] - 0.001)
+        elif fz < SEARCH_PRESS[0]:
+            memory["press"] = min(0.012, memory["press"] + 0.001)
+        xy = self.goal_xy + r * np.array([np.cos(theta), np.sin(theta)])
+        return self.tcp_for([*xy, memory["contact_z"] - memory["press"]])
+
+    def _insert(self, t, obj, w, memory) -> RigidTransform:
+        """Press down, moving with the side forces (admittance) so the walls guide the
+        object; wiggle when progress stalls; release once at depth."""
+        xy = np.asarray(memory["xy"]) + 2.0e-4 * np.clip(w[:2], -10, 10)
+        memory["xy"] = list(xy)
+        if obj[2] < memory["best_z"] - 0.0005:
+            memory.update(best_z=float(obj[2]), t_progress=t)
+        if obj[2] < self.goal_z + 0.0015:
+            memory["at_depth"] = memory.get("at_depth", 0) + 1
+            if memory["at_depth"] >= 3:
+                memory.update(phase="release", t_phase=t)
+        target = self.tcp_for([*xy, self.goal_z - 0.005])
+        if t - memory["t_progress"] > 1.0:  # jammed: rock the object about its bottom
+            angle = 0.02 * np.sin(2 * np.pi * (t - memory["t_progress"]) / 0.8)
+            axis = RotationMatrix.MakeXRotation(angle) if int(t) % 2 else \
+                RotationMatrix.MakeYRotation(angle)
+            X = down_pose([*xy, self.goal_z - 0.005], self.yaw)
+            X = RigidTransform(X.rotation() @ axis, X.translation())
+            target = X @ self.X_tcp_obj.inverse()
+        return target

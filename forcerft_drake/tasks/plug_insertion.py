@@ -1,0 +1,97 @@
+"""Plug insertion (R28): insert the held plug fully into the socket, then release it."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.parsing import Parser
+
+from forcerft_drake.model_files import PLUG, SOCKET_DEPTH, SOCKET_HOLE, object_path
+from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
+from forcerft_drake.tasks.base import IdleController, InitialState, Task, body_pose
+from forcerft_drake.tasks.insertion import InsertionController, down_pose, grasp_transform
+
+GRASP_DEPTH = 0.015  # m the plug top stands above the TCP: the pads hold its top 30 mm
+INSERTED_TOLERANCE = 0.002  # m: plug bottom at most this far above the socket floor
+RELEASED_WIDTH = PLUG[1] + 0.008  # m: fingers opened clear of the plug
+
+
+def sample_grasp(rng, depth: float, dz: float = 0.003) -> dict:
+    return {"dx": float(rng.uniform(-0.003, 0.003)), "dz": float(rng.uniform(-dz, dz)),
+            "tilt": float(np.deg2rad(rng.uniform(-1.5, 1.5))), "depth": depth}
+
+
+def perceive_grasp(rng, grasp: dict) -> dict:
+    """The controllers' estimate of the in-hand pose: 0.5 mm / 0.3 deg error."""
+    return {"dx": grasp["dx"] + float(rng.normal(0, 0.0005)),
+            "dz": grasp["dz"] + float(rng.normal(0, 0.0005)),
+            "tilt": grasp["tilt"] + float(np.deg2rad(rng.normal(0, 0.3))),
+            "depth": grasp["depth"]}
+
+
+def perceive_fixture(rng, fixture: list[float], sigma_xy: float = 0.0025) -> list[float]:
+    """A camera-grade estimate of the opening: 2.5 mm (clipped at 6 mm) and 0.5 deg; several
+    times the clearance, so the first descent usually meets the rim."""
+    err = np.clip(rng.normal(0, sigma_xy, 2), -0.006, 0.006)
+    return [fixture[0] + float(err[0]), fixture[1] + float(err[1]), fixture[2],
+            fixture[3] + float(np.deg2rad(rng.normal(0, 0.5)))]
+
+
+class PlugInsertion(Task):
+    name = "plug_insertion"
+    instruction = "insert the plug into the socket"
+    time_limit = 60.0
+
+    def sample_initial_state(self, seed: int) -> InitialState:
+        rng = np.random.default_rng(seed)
+        socket = [float(rng.uniform(0.45, 0.6)), float(rng.uniform(-0.12, 0.12)), 0.0,
+                  float(rng.uniform(-0.5, 0.5))]
+        grasp = sample_grasp(rng, PLUG[2] - GRASP_DEPTH)
+        tcp = [socket[0] + float(rng.uniform(-0.08, 0.08)),
+               socket[1] + float(rng.uniform(-0.08, 0.08)), float(rng.uniform(0.17, 0.24)),
+               np.pi, 0.0, float(rng.uniform(-0.4, 0.4))]
+        X_W_plug = (vector_to_pose(tcp) @ grasp_transform(grasp)
+                    @ RigidTransform([0, 0, -PLUG[2] / 2]))
+        entry = [socket[0], socket[1], SOCKET_DEPTH, socket[3]]
+        return InitialState(
+            seed=seed, tcp_pose=tcp, gripper_width=PLUG[1] - 0.0004, gripper_command=0.0,
+            objects={"plug": pose_to_vector(X_W_plug).tolist()},
+            params={"socket": socket, "grasp": grasp, "entry_z": SOCKET_DEPTH,
+                    "goal_depth_z": 0.0,
+                    "perceived": {"fixture": perceive_fixture(rng, entry),
+                                  "grasp": perceive_grasp(rng, grasp)}})
+
+    def add_scene(self, plant, init: InitialState) -> None:
+        parser = Parser(plant)
+        socket = parser.AddModels(str(object_path("socket")))[0]
+        x, y, z, yaw = init.params["socket"]
+        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("socket", socket),
+                         RigidTransform(RollPitchYaw(0, 0, yaw), [x, y, z]))
+        parser.AddModels(str(object_path("plug")))
+
+    def task_state(self, station, context) -> dict:
+        plant = station.plant
+        pc = plant.GetMyContextFromRoot(context)
+        X_plug = body_pose(plant, pc, "plug")
+        X_socket = body_pose(plant, pc, "socket")
+        X_rel = X_socket.inverse() @ X_plug  # plug in socket frame (hole bottom at origin)
+        bottom = X_rel @ np.array([0, 0, PLUG[2] / 2])
+        width = station.GetOutputPort("tcp_state").Eval(
+            station.GetMyContextFromRoot(context))[6]
+        return {"plug_bottom_height": float(bottom[2]),
+                "plug_offset_xy": [float(X_rel.translation()[0]),
+                                   float(X_rel.translation()[1])],
+                "gripper_width": float(width)}
+
+    def is_success(self, state: dict) -> bool:
+        inside = max(abs(v) for v in state["plug_offset_xy"]) < SOCKET_HOLE / 2
+        inserted = inside and state["plug_bottom_height"] < INSERTED_TOLERANCE
+        return bool(inserted and state["gripper_width"] > RELEASED_WIDTH)
+
+    def make_controller(self, kind: str, init: InitialState):
+        if kind == "idle":
+            return IdleController(init)
+        return InsertionController(init, use_force=(kind == "expert"), symmetry=4)
+
+
+__all__ = ["PlugInsertion", "down_pose"]

@@ -1,0 +1,75 @@
+"""Ring-on-peg assembly (R28): seat the held ring on the peg, then release it."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import Parser
+
+from forcerft_drake.model_files import PEG_HEIGHT, RING_HEIGHT, RING_OUTER, object_path
+from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
+from forcerft_drake.tasks.base import IdleController, InitialState, Task, body_pose
+from forcerft_drake.tasks.insertion import InsertionController, grasp_transform
+from forcerft_drake.tasks.plug_insertion import perceive_fixture, perceive_grasp, sample_grasp
+
+RING_GRASP_DEPTH = 0.018  # m from the TCP down to the ring bottom
+PEG_BASE_TOP = 0.01  # m: the base plate stands on the table
+SEATED_TOLERANCE = 0.003  # m: ring bottom at most this far above the peg's base plate
+RELEASED_WIDTH = 2 * RING_OUTER + 0.008
+
+
+class RingOnPeg(Task):
+    name = "ring_on_peg"
+    instruction = "put the ring on the peg"
+    time_limit = 60.0
+
+    def sample_initial_state(self, seed: int) -> InitialState:
+        rng = np.random.default_rng(seed)
+        peg = [float(rng.uniform(0.45, 0.6)), float(rng.uniform(-0.12, 0.12)), PEG_BASE_TOP]
+        # The pads hold the ring's outer faces near their tips; the ring stands 1-5 mm proud
+        # of the pads so the fingers never touch the base plate.
+        grasp = sample_grasp(rng, RING_GRASP_DEPTH, dz=0.002)
+        tcp = [peg[0] + float(rng.uniform(-0.08, 0.08)), peg[1] + float(rng.uniform(-0.08, 0.08)),
+               float(rng.uniform(0.15, 0.22)), np.pi, 0.0, float(rng.uniform(-0.6, 0.6))]
+        X_W_ring = (vector_to_pose(tcp) @ grasp_transform(grasp)
+                    @ RigidTransform([0, 0, -RING_HEIGHT / 2]))
+        entry = [peg[0], peg[1], PEG_BASE_TOP + PEG_HEIGHT, 0.0]
+        return InitialState(
+            seed=seed, tcp_pose=tcp, gripper_width=2 * RING_OUTER - 0.0004, gripper_command=0.0,
+            objects={"ring": pose_to_vector(X_W_ring).tolist()},
+            params={"peg": peg, "grasp": grasp, "entry_z": PEG_BASE_TOP + PEG_HEIGHT,
+                    "goal_depth_z": PEG_BASE_TOP,
+                    "perceived": {"fixture": perceive_fixture(rng, entry),
+                                  "grasp": perceive_grasp(rng, grasp)}})
+
+    def add_scene(self, plant, init: InitialState) -> None:
+        parser = Parser(plant)
+        peg = parser.AddModels(str(object_path("peg")))[0]
+        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("peg", peg),
+                         RigidTransform(init.params["peg"]))
+        parser.AddModels(str(object_path("ring")))
+
+    def task_state(self, station, context) -> dict:
+        plant = station.plant
+        pc = plant.GetMyContextFromRoot(context)
+        X_ring = body_pose(plant, pc, "ring")
+        X_peg = body_pose(plant, pc, "peg")
+        X_rel = X_peg.inverse() @ X_ring
+        width = station.GetOutputPort("tcp_state").Eval(
+            station.GetMyContextFromRoot(context))[6]
+        axis_tilt = float(np.arccos(np.clip(abs(X_rel.rotation().matrix()[2, 2]), -1, 1)))
+        return {"ring_bottom_height": float(X_rel.translation()[2] - RING_HEIGHT / 2),
+                "ring_offset_xy": [float(X_rel.translation()[0]),
+                                   float(X_rel.translation()[1])],
+                "ring_tilt": axis_tilt, "gripper_width": float(width)}
+
+    def is_success(self, state: dict) -> bool:
+        around = np.hypot(*state["ring_offset_xy"]) < 0.004  # the peg is through the ring
+        seated = around and state["ring_bottom_height"] < SEATED_TOLERANCE
+        return bool(seated and state["gripper_width"] > RELEASED_WIDTH)
+
+    def make_controller(self, kind: str, init: InitialState):
+        if kind == "idle":
+            return IdleController(init)
+        return InsertionController(init, use_force=(kind == "expert"), symmetry=0,
+                                   release_width=0.085)

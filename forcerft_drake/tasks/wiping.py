@@ -1,0 +1,228 @@
+"""Whiteboard wiping (R28): remove all marked text, lift the eraser off the board, stop."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.geometry import Box, Role
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.parsing import Parser
+
+from forcerft_drake.model_files import BOARD, ERASER, object_path
+from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
+from forcerft_drake.tasks.base import (
+    IdleController,
+    InitialState,
+    ScriptedController,
+    Task,
+    body_pose,
+)
+from forcerft_drake.tasks.insertion import grasp_transform
+from forcerft_drake.tasks.whiteboard import CELL, WhiteboardMarks, remove_wiped_geometry
+
+GRASP_DEPTH = 0.015  # m the eraser top stands above the TCP
+NOMINAL_BOARD_HEIGHT = 0.0125  # m, centre of the board-height distribution
+LIFTED_CLEARANCE = 0.01  # m of felt above the board that counts as lifted
+STOPPED_SPEED = 0.005  # m/s of the TCP that counts as stopped
+INK_COLOR = np.array([0.05, 0.1, 0.55, 1.0])
+
+
+class Wiping(Task):
+    name = "wiping"
+    instruction = "wipe the whiteboard clean"
+    time_limit = 180.0
+
+    def sample_initial_state(self, seed: int) -> InitialState:
+        rng = np.random.default_rng(seed)
+        board = [float(rng.uniform(0.48, 0.55)), float(rng.uniform(-0.04, 0.04)),
+                 float(rng.uniform(0.005, 0.02))]
+        strokes = []
+        for _ in range(int(rng.integers(2, 4))):
+            n = int(rng.integers(3, 7))
+            horizontal = bool(rng.integers(0, 2))
+            x0 = board[0] + float(rng.uniform(-0.1, 0.1 - (n * CELL if horizontal else 0)))
+            y0 = board[1] + float(rng.uniform(-0.15, 0.15 - (0 if horizontal else n * CELL)))
+            strokes.append([[x0 + (k * CELL if horizontal else 0),
+                             y0 + (0 if horizontal else k * CELL)] for k in range(n)])
+        grasp = {"dx": float(rng.uniform(-0.005, 0.005)),
+                 "dz": float(rng.uniform(-0.003, 0.003)),
+                 "tilt": float(np.deg2rad(rng.uniform(-2, 2))),
+                 "depth": ERASER[2] - GRASP_DEPTH}
+        tcp = [board[0] + float(rng.uniform(-0.06, 0.06)),
+               board[1] + float(rng.uniform(-0.1, 0.1)), float(rng.uniform(0.16, 0.22)),
+               np.pi, 0.0, float(rng.uniform(-0.3, 0.3))]
+        X_W_eraser = (vector_to_pose(tcp) @ grasp_transform(grasp)
+                      @ RigidTransform([0, 0, -ERASER[2] / 2]))
+        return InitialState(
+            seed=seed, tcp_pose=tcp, gripper_width=ERASER[1] - 0.0004, gripper_command=0.0,
+            objects={"eraser": pose_to_vector(X_W_eraser).tolist()},
+            params={"board": board, "strokes": strokes, "grasp": grasp})
+
+    def add_scene(self, plant, init: InitialState) -> dict:
+        parser = Parser(plant)
+        board = parser.AddModels(str(object_path("whiteboard")))[0]
+        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("whiteboard", board),
+                         RigidTransform(init.params["board"]))
+        parser.AddModels(str(object_path("eraser")))
+        body = plant.GetBodyByName("whiteboard")
+        bx, by, bz = init.params["board"]
+        ink_geometry = []
+        for k, (x, y) in enumerate(cell for stroke in init.params["strokes"]
+                                   for cell in stroke):
+            X = RigidTransform([x - bx, y - by, 0.0003])
+            gid = plant.RegisterVisualGeometry(body, X, Box(CELL * 0.95, CELL * 0.95, 0.0006),
+                                               f"ink{k}", INK_COLOR)
+            ink_geometry.append(gid)
+        return {"ink_geometry": ink_geometry, "removed_ink": set()}
+
+    def add_systems(self, builder, parts):
+        plant, scene_graph = parts.plant, parts.scene_graph
+        inspector = scene_graph.model_inspector()
+        felt = inspector.GetGeometryIdByName(
+            plant.GetBodyFrameIdOrThrow(plant.GetBodyByName("eraser").index()),
+            Role.kProximity, "eraser::felt")
+        board = inspector.GetGeometryIdByName(
+            plant.GetBodyFrameIdOrThrow(plant.GetBodyByName("whiteboard").index()),
+            Role.kProximity, "whiteboard::board")
+        cells = [c for stroke in parts.init.params["strokes"] for c in stroke]
+        marks = builder.AddSystem(WhiteboardMarks(plant, np.array(cells), felt, board))
+        marks.set_name("whiteboard_marks")
+        builder.Connect(plant.get_contact_results_output_port(), marks.get_input_port(0))
+        builder.Connect(plant.get_body_poses_output_port(), marks.get_input_port(1))
+        builder.Connect(plant.get_body_spatial_velocities_output_port(),
+                        marks.get_input_port(2))
+        return {"ink": marks.get_output_port()}
+
+    def after_advance(self, station, context) -> None:
+        ink = station.GetOutputPort("ink").Eval(station.GetMyContextFromRoot(context))
+        sg_context = station.scene_graph.GetMyMutableContextFromRoot(context)
+        remove_wiped_geometry(station.scene_graph, sg_context, station.plant.get_source_id(),
+                              station.task_extras["ink_geometry"], ink,
+                              station.task_extras["removed_ink"])
+
+    def task_state(self, station, context) -> dict:
+        plant = station.plant
+        pc = plant.GetMyContextFromRoot(context)
+        ink = station.GetOutputPort("ink").Eval(station.GetMyContextFromRoot(context))
+        X_e = body_pose(plant, pc, "eraser")
+        felt_bottom = min((X_e @ np.array([sx * ERASER[0] / 2, sy * ERASER[1] / 2,
+                                           ERASER[2] / 2]))[2]
+                          for sx in (-1, 1) for sy in (-1, 1))
+        V = plant.EvalBodySpatialVelocityInWorld(pc, plant.GetBodyByName("gripper_base"))
+        return {"cells_remaining": int(np.count_nonzero(np.asarray(ink) > 0)),
+                "cells_total": len(ink), "ink_left": float(np.sum(ink)),
+                "felt_clearance": float(felt_bottom - station.init.params["board"][2]),
+                "tcp_speed": float(np.linalg.norm(V.translational()))}
+
+    def is_success(self, state: dict) -> bool:
+        return bool(state["cells_remaining"] == 0
+                    and state["felt_clearance"] > LIFTED_CLEARANCE
+                    and state["tcp_speed"] < STOPPED_SPEED)
+
+    def make_controller(self, kind: str, init: InitialState):
+        if kind == "idle":
+            return IdleController(init)
+        return WipingController(init, use_force=(kind == "expert"))
+
+    def connect_controller(self, builder, station, controller) -> None:
+        if isinstance(controller, WipingController):
+            builder.Connect(station.GetOutputPort("ink"), controller.GetInputPort("ink"))
+
+
+class WipingController(ScriptedController):
+    """Wipes stroke by stroke. The expert finds the board by touch, regulates the press force
+    from the wrist wrench and repeats passes until its (privileged) view of the ink says the
+    stroke is clean; the nominal controller presses to the nominal board height and makes a
+    fixed two passes per stroke."""
+
+    def __init__(self, init: InitialState, use_force: bool):
+        super().__init__(init)
+        self.use_force = use_force
+        self._ink = self.DeclareVectorInputPort(
+            "ink", sum(len(s) for s in init.params["strokes"]))
+        self.X_tcp_eraser = grasp_transform(init.params["grasp"])
+        self.strokes = [np.asarray(s) for s in init.params["strokes"]]
+        self.yaw = init.tcp_pose[5]
+        self.target_force = 12.0
+
+    def tcp_for(self, felt_xyz) -> RigidTransform:
+        """TCP pose that puts the felt centre at felt_xyz, eraser upright."""
+        return RigidTransform(RollPitchYaw(np.pi, 0, self.yaw), felt_xyz) @ \
+            self.X_tcp_eraser.inverse()
+
+    def felt_from_tcp(self, s) -> np.ndarray:
+        return (vector_to_pose(s[:6]) @ self.X_tcp_eraser).translation()
+
+    def _stroke_span(self, k):
+        cells = self.strokes[k]
+        start, end = cells[0], cells[-1]
+        direction = end - start
+        n = np.linalg.norm(direction)
+        direction = direction / n if n > 0 else np.array([1.0, 0.0])
+        margin = 0.03
+        return start - margin * direction, end + margin * direction
+
+    def decide(self, t, s, w, memory, context):
+        ink = self._ink.Eval(context)
+        offsets = np.cumsum([0] + [len(x) for x in self.strokes])
+        phase = memory.setdefault("phase", "approach")
+        k = memory.setdefault("stroke", 0)
+        felt = self.felt_from_tcp(s)
+        hover = NOMINAL_BOARD_HEIGHT + 0.05
+        if phase in ("approach", "touch", "wipe"):
+            a, b = self._stroke_span(k)
+        if phase == "approach":
+            goal = np.array([*a, hover])
+            step = goal - felt
+            if np.linalg.norm(step) < 0.003:
+                memory.update(phase="touch", z=float(hover), passes=0, leg=1)
+            step = step * min(1.0, 0.015 / max(np.linalg.norm(step), 1e-9))
+            return self.tcp_for(felt + step), 0.0
+        if phase == "touch":
+            if self.use_force:
+                memory["z"] -= 0.0015
+                if w[2] > 3.0:
+                    memory.update(phase="wipe", z=float(felt[2]) - 0.008)
+            else:
+                memory["z"] = max(memory["z"] - 0.003, NOMINAL_BOARD_HEIGHT - 0.012)
+                if memory["z"] <= NOMINAL_BOARD_HEIGHT - 0.012 + 1e-9:
+                    memory["phase"] = "wipe"
+            return self.tcp_for([*a, memory["z"]]), 0.0
+        if phase == "wipe":
+            if self.use_force:  # integral force regulation on the press depth
+                memory["z"] += 2.0e-4 * float(np.clip(w[2] - self.target_force, -10, 10))
+            goal = b if memory["leg"] == 1 else a
+            here = felt[:2]
+            # The command leads the felt by up to 15 mm: enough impedance force to keep the
+            # eraser sliding against ~4 N of friction.
+            xy = np.asarray(memory.get("xy", here))
+            d = goal - xy
+            xy = xy + d * min(1.0, 0.005 / max(np.linalg.norm(d), 1e-9))
+            lead = xy - here
+            if np.linalg.norm(lead) > 0.015:
+                xy = here + lead * (0.015 / np.linalg.norm(lead))
+            memory["xy"] = list(xy)
+            if np.linalg.norm(goal - xy) < 1e-6 and np.linalg.norm(goal - here) < 0.01:
+                memory["leg"] *= -1
+                memory["passes"] += 1
+                stroke_ink = ink[offsets[k]:offsets[k + 1]]
+                done = (not np.any(stroke_ink > 0)) if self.use_force \
+                    else memory["passes"] >= 2
+                if done or memory["passes"] >= 12:
+                    memory.pop("xy")
+                    memory.update(phase="next", z=float(felt[2]) + 0.02)
+            return self.tcp_for([*xy, memory["z"]]), 0.0
+        if phase == "next":
+            memory["z"] += 0.01
+            if memory["z"] >= hover - 1e-9 or felt[2] > hover - 0.005:
+                nxt = k + 1
+                if self.use_force:
+                    while nxt < len(self.strokes) and not np.any(
+                            ink[offsets[nxt]:offsets[nxt + 1]] > 0):
+                        nxt += 1
+                if nxt < len(self.strokes):
+                    memory.update(phase="approach", stroke=nxt)
+                else:
+                    memory.update(phase="stop", hold=[*felt[:2], hover])
+            return self.tcp_for([*felt[:2], min(memory["z"], hover)]), 0.0
+        # stop: hold still above the board
+        return self.tcp_for(memory["hold"]), 0.0
