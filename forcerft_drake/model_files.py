@@ -157,7 +157,6 @@ FINGER_LENGTH = 0.06
 PAD = (0.022, 0.006, 0.03)  # x (width), y (thickness), z (length) of each fingertip pad
 TCP_OFFSET = GRIPPER_BODY_LENGTH + FINGER_LENGTH - PAD[2] / 2  # from gripper base
 MAX_HALF_WIDTH = 0.0425  # 85 mm stroke, two coupled fingers
-PAD_MODULUS = 5e7
 FINGER_GAINS = (20000.0, 100.0)  # implicit PD (N/m, N s/m); effort limit below sets grip force
 GRIP_FORCE = 40.0  # N per finger when closed on an object
 
@@ -167,8 +166,7 @@ def _pad_collision(sign: int) -> str:
         f'    <collision name="pad"><origin xyz="0 {sign * PAD[1] / 2:.6g} '
         f'{FINGER_LENGTH - PAD[2] / 2:.6g}" rpy="0 0 0"/>\n'
         f'      <geometry><box size="{_v(PAD)}"/></geometry>\n'
-        "      <drake:proximity_properties><drake:compliant_hydroelastic/>\n"
-        f'        <drake:hydroelastic_modulus value="{PAD_MODULUS:g}"/>\n'
+        "      <drake:proximity_properties><drake:rigid_hydroelastic/>\n"
         '        <drake:hunt_crossley_dissipation value="5"/>\n'
         '        <drake:mu_dynamic value="1.0"/><drake:mu_static value="1.0"/>\n'
         "      </drake:proximity_properties></collision>\n"
@@ -293,6 +291,7 @@ RING_INNER = 0.011
 RING_OUTER = 0.022
 RING_HEIGHT = 0.012
 RING_SIDES = 12
+RING_GRIP_PATCH = 0.001  # m the grip patches stand proud of the outer faces
 # Wiping: an eraser block with a soft felt face.
 ERASER = (0.06, 0.04, 0.045)
 BOARD = (0.40, 0.50, 0.01)
@@ -330,7 +329,7 @@ def socket_sdf() -> str:
 def peg_sdf() -> str:
     base = (0.03, 0.03, 0.01)  # small enough for the fingers to pass beside it
     body = _inertial_sdf(1.0, base)
-    body += _box_collision("base", base, (0, 0, -0.005), _props("rigid", mu=0.4))
+    body += _box_collision("base", base, (0, 0, -0.005), _props("compliant", 1e9, mu=0.4))
     body += _box_visual("base", base, (0, 0, -0.005), (0.35, 0.35, 0.38, 1))
     body += (
         f'      <collision name="peg"><pose>0 0 {PEG_HEIGHT / 2} 0 0 0</pose><geometry>'
@@ -348,6 +347,9 @@ def ring_sdf() -> str:
     radial = RING_OUTER - RING_INNER
     side = 2 * RING_OUTER * math.tan(math.pi / RING_SIDES)
     body = _inertial_sdf(0.03, (2 * RING_OUTER, 2 * RING_OUTER, RING_HEIGHT))
+    # Rigid ring on a compliant peg; the two faces the fingers hold carry thin compliant grip
+    # patches, so every contact pair is compliant-rigid (a compliant-compliant pair costs
+    # several times the step time, a rigid-rigid one falls back to a single point).
     rigid = _props("rigid", mu=0.6)
     for k in range(RING_SIDES):
         a = 2 * math.pi * k / RING_SIDES
@@ -356,6 +358,11 @@ def ring_sdf() -> str:
         size = (radial, side, RING_HEIGHT)
         body += _box_collision(f"seg{k}", size, xyz, rigid, rpy)
         body += _box_visual(f"seg{k}", size, xyz, (0.85, 0.15, 0.15, 1), rpy)
+    for sign in (1, -1):
+        xyz = (0, sign * (RING_OUTER + RING_GRIP_PATCH / 2 - 0.001), 0)
+        size = (side, RING_GRIP_PATCH + 0.002, RING_HEIGHT)
+        body += _box_collision(f"grip{'+' if sign > 0 else '-'}", size, xyz,
+                               _props("compliant", 5e7, mu=0.8))
     return _sdf("ring", "ring", body, "12-sided ring; origin at its centre.")
 
 

@@ -48,6 +48,9 @@ class ImpedanceParams:
     workspace_lower: list[float] = field(default_factory=lambda: [0.2, -0.45, -0.02])
     workspace_upper: list[float] = field(default_factory=lambda: [0.85, 0.45, 0.7])
     stop_check_period: float = 0.01  # s between wrench checks
+    # s between updates of the configuration-dependent damping and null-space projector: they
+    # change slowly with q, and recomputing them every 2 ms step costs a third of the loop.
+    dynamics_period: float = 0.01
 
 
 class CartesianImpedanceController(LeafSystem):
@@ -67,6 +70,7 @@ class CartesianImpedanceController(LeafSystem):
         self.time_step = time_step
         self._model = ArmModel()
         self._stop_check_every = max(1, round(self.params.stop_check_period / time_step))
+        self._dynamics_every = max(1, round(self.params.dynamics_period / time_step))
 
         self._arm_state = self.DeclareVectorInputPort("arm_state", 14)
         self._finger_state = self.DeclareVectorInputPort("finger_state", 4)
@@ -79,6 +83,8 @@ class CartesianImpedanceController(LeafSystem):
         self._status_index = self.DeclareDiscreteState(STATUS_SIZE)
         # Reference pose (x y z, quaternion w x y z) and the step counter for wrench checks.
         self._reference_index = self.DeclareDiscreteState(8)
+        # Operational-space damping D (6x6) and null-space projector N (7x7), row-major.
+        self._dynamics_index = self.DeclareDiscreteState(36 + 49)
 
         self.DeclareStateOutputPort("arm_torque", self._torque_index)
         self.DeclareStateOutputPort("finger_desired_state", self._finger_index)
@@ -114,6 +120,26 @@ class CartesianImpedanceController(LeafSystem):
         discrete_state.set_value(self._status_index, status)
         discrete_state.set_value(
             self._reference_index, np.concatenate([X.translation(), quat, [0.0]]))
+        D, N = self._damping_and_nullspace(self._model.tcp_jacobian())
+        discrete_state.set_value(self._dynamics_index, np.concatenate([D.ravel(), N.ravel()]))
+
+    def _damping_and_nullspace(self, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Damping on the operational-space inertia, per block (rotation, translation):
+        D = 2 zeta sqrt(k) Lambda_block^1/2, near critical anywhere in the workspace. Cross
+        terms between the blocks are left out: at a 2 ms explicit step they push the light
+        wrist joints past the stability limit. N projects posture torques into the null
+        space of J^T."""
+        p = self.params
+        M = self._model.mass_matrix()
+        Lambda = np.linalg.inv(J @ np.linalg.solve(M, J.T) + 1e-6 * np.eye(6))
+        D = np.zeros((6, 6))
+        for block, k in ((slice(0, 3), p.rotational_stiffness),
+                         (slice(3, 6), p.translational_stiffness)):
+            evals, evecs = np.linalg.eigh(Lambda[block, block])
+            D[block, block] = (2 * p.damping_ratio * np.sqrt(k)) * (
+                evecs @ np.diag(np.sqrt(np.maximum(evals, 0.0))) @ evecs.T)
+        N = np.eye(7) - J.T @ np.linalg.pinv(J.T, rcond=1e-3)
+        return D, N
 
     def _check_protective_stop(self, context, q, p_tcp, counter) -> int:
         p = self.params
@@ -170,27 +196,18 @@ class CartesianImpedanceController(LeafSystem):
         error[3:] = _clip_norm(error[3:], p.max_rotation_error)
         J = self._model.tcp_jacobian()  # rows [w; v]
         twist = J @ v
-        # Damping designed on the operational-space inertia, per block (rotation, translation):
-        # D = 2 zeta sqrt(k) Lambda_block^1/2, so the TCP is near critically damped anywhere
-        # in the workspace. Cross terms between the blocks are left out: at a 2 ms explicit
-        # step they push the light wrist joints past the stability limit.
-        M = self._model.mass_matrix()
-        Lambda = np.linalg.inv(J @ np.linalg.solve(M, J.T) + 1e-6 * np.eye(6))
-        D = np.zeros((6, 6))
-        for block, k in ((slice(0, 3), p.rotational_stiffness),
-                         (slice(3, 6), p.translational_stiffness)):
-            evals, evecs = np.linalg.eigh(Lambda[block, block])
-            D[block, block] = (2 * p.damping_ratio * np.sqrt(k)) * (
-                evecs @ np.diag(np.sqrt(np.maximum(evals, 0.0))) @ evecs.T)
+        dynamics = context.get_discrete_state(self._dynamics_index).value()
+        if counter % self._dynamics_every == 0:
+            D, N = self._damping_and_nullspace(J)
+            dynamics = np.concatenate([D.ravel(), N.ravel()])
+        D, N = dynamics[:36].reshape(6, 6), dynamics[36:].reshape(7, 7)
         stiffness = np.repeat([p.rotational_stiffness, p.translational_stiffness], 3)
         e = np.concatenate([error[3:], error[:3]])
         F = stiffness * e - D @ twist
         tau = J.T @ F + self._model.gravity_torque()
         # Posture in the null space keeps the redundant elbow from drifting.
-        J_pinv_T = np.linalg.pinv(J.T, rcond=1e-3)
-        nullspace = np.eye(7) - J.T @ J_pinv_T
         k0 = p.nullspace_stiffness
-        tau += nullspace @ (k0 * (Q_HOME - q) - 2 * np.sqrt(k0) * v)
+        tau += N @ (k0 * (Q_HOME - q) - 2 * np.sqrt(k0) * v)
         tau = np.clip(tau, -self._model.arm_effort, self._model.arm_effort)
 
         quat = X_reference.rotation().ToQuaternion().wxyz()
@@ -199,6 +216,7 @@ class CartesianImpedanceController(LeafSystem):
         discrete_state.set_value(self._status_index, status)
         discrete_state.set_value(
             self._reference_index, np.concatenate([X_reference.translation(), quat, [counter]]))
+        discrete_state.set_value(self._dynamics_index, dynamics)
 
 
 def _quat(wxyz):

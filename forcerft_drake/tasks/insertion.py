@@ -154,12 +154,14 @@ class InsertionController(ScriptedController):
             memory["at_depth"] = memory.get("at_depth", 0) + 1
             if memory["at_depth"] >= 3:
                 memory.update(phase="release", t_phase=t)
-        target = self.tcp_for([*xy, self.goal_z - 0.005])
+        # Lead the object by at most 4 mm: a gentle press, and no impact when it bottoms out.
+        z = max(self.goal_z - 0.005, obj[2] - 0.004)
+        target = self.tcp_for([*xy, z])
         if t - memory["t_progress"] > 1.0:  # jammed: rock the object about its bottom
             angle = 0.02 * np.sin(2 * np.pi * (t - memory["t_progress"]) / 0.8)
             axis = RotationMatrix.MakeXRotation(angle) if int(t) % 2 else \
                 RotationMatrix.MakeYRotation(angle)
-            X = down_pose([*xy, self.goal_z - 0.005], self.yaw)
+            X = down_pose([*xy, z], self.yaw)
             X = RigidTransform(X.rotation() @ axis, X.translation())
             target = X @ self.X_tcp_obj.inverse()
         return target

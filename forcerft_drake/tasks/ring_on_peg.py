@@ -6,7 +6,13 @@ import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 
-from forcerft_drake.model_files import PEG_HEIGHT, RING_HEIGHT, RING_OUTER, object_path
+from forcerft_drake.model_files import (
+    PEG_HEIGHT,
+    RING_GRIP_PATCH,
+    RING_HEIGHT,
+    RING_OUTER,
+    object_path,
+)
 from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
 from forcerft_drake.tasks.base import IdleController, InitialState, Task, body_pose
 from forcerft_drake.tasks.insertion import InsertionController, grasp_transform
@@ -15,7 +21,8 @@ from forcerft_drake.tasks.plug_insertion import perceive_fixture, perceive_grasp
 RING_GRASP_DEPTH = 0.018  # m from the TCP down to the ring bottom
 PEG_BASE_TOP = 0.01  # m: the base plate stands on the table
 SEATED_TOLERANCE = 0.003  # m: ring bottom at most this far above the peg's base plate
-RELEASED_WIDTH = 2 * RING_OUTER + 0.008
+GRIP_WIDTH = 2 * (RING_OUTER + RING_GRIP_PATCH)
+RELEASED_WIDTH = GRIP_WIDTH + 0.008
 
 
 class RingOnPeg(Task):
@@ -35,7 +42,7 @@ class RingOnPeg(Task):
                     @ RigidTransform([0, 0, -RING_HEIGHT / 2]))
         entry = [peg[0], peg[1], PEG_BASE_TOP + PEG_HEIGHT, 0.0]
         return InitialState(
-            seed=seed, tcp_pose=tcp, gripper_width=2 * RING_OUTER - 0.0004, gripper_command=0.0,
+            seed=seed, tcp_pose=tcp, gripper_width=GRIP_WIDTH - 0.0004, gripper_command=0.0,
             objects={"ring": pose_to_vector(X_W_ring).tolist()},
             params={"peg": peg, "grasp": grasp, "entry_z": PEG_BASE_TOP + PEG_HEIGHT,
                     "goal_depth_z": PEG_BASE_TOP,

@@ -22,8 +22,7 @@
     <visual><origin xyz="0 0.003 0.045"/><geometry><box size="0.022 0.006 0.03"/></geometry><material name="pad"><color rgba="0.3 0.3 0.35 1"/></material></visual>
     <collision name="pad"><origin xyz="0 0.003 0.045" rpy="0 0 0"/>
       <geometry><box size="0.022 0.006 0.03"/></geometry>
-      <drake:proximity_properties><drake:compliant_hydroelastic/>
-        <drake:hydroelastic_modulus value="5e+07"/>
+      <drake:proximity_properties><drake:rigid_hydroelastic/>
         <drake:hunt_crossley_dissipation value="5"/>
         <drake:mu_dynamic value="1.0"/><drake:mu_static value="1.0"/>
       </drake:proximity_properties></collision>
@@ -46,8 +45,7 @@
     <visual><origin xyz="0 -0.003 0.045"/><geometry><box size="0.022 0.006 0.03"/></geometry><material name="pad"><color rgba="0.3 0.3 0.35 1"/></material></visual>
     <collision name="pad"><origin xyz="0 -0.003 0.045" rpy="0 0 0"/>
       <geometry><box size="0.022 0.006 0.03"/></geometry>
-      <drake:proximity_properties><drake:compliant_hydroelastic/>
-        <drake:hydroelastic_modulus value="5e+07"/>
+      <drake:proximity_properties><drake:rigid_hydroelastic/>
         <drake:hunt_crossley_dissipation value="5"/>
         <drake:mu_dynamic value="1.0"/><drake:mu_static value="1.0"/>
       </drake:proximity_properties></collision>
