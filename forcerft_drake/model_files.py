@@ -281,6 +281,8 @@ def _sdf(model: str, link: str, body: str, static_comment: str) -> str:
 # Plug insertion: a 20 mm square plug in a 21 mm square socket (0.5 mm clearance a side), 25 mm
 # deep, no chamfer, stiff enough (E = 1e9 on the plug, rigid socket) to jam when misaligned.
 PLUG = (0.02, 0.02, 0.06)
+PLUG_GRIP_LENGTH = 0.025  # m of rubber grip at the top of the plug
+PLUG_GRIP_PROUD = 0.0002  # m the grip stands proud of the core on each side
 SOCKET_HOLE = 0.021
 SOCKET_DEPTH = 0.025
 SOCKET_OUTER = 0.07
@@ -298,10 +300,20 @@ BOARD = (0.40, 0.50, 0.01)
 
 
 def plug_sdf() -> str:
+    """Stiff core for the insertion (E = 1e9, jams when misaligned) and a rubber grip at the
+    top that the rigid finger pads hold: a compliant patch is what gives a pinch grasp its
+    torsional friction."""
     body = _inertial_sdf(0.04, PLUG)
-    body += _box_collision("plug", PLUG, (0, 0, 0), _props("compliant", 1e9, mu=0.3))
-    body += _box_visual("plug", PLUG, (0, 0, 0), (0.9, 0.55, 0.1, 1))
-    return _sdf("plug", "plug", body, "Square plug; origin at its centre.")
+    core = (PLUG[0], PLUG[1], PLUG[2] - PLUG_GRIP_LENGTH)
+    grip = (PLUG[0] + 2 * PLUG_GRIP_PROUD, PLUG[1] + 2 * PLUG_GRIP_PROUD, PLUG_GRIP_LENGTH)
+    # Plug frame: origin at the centre, +z from the grip towards the tip (down when held).
+    z_core = PLUG[2] / 2 - core[2] / 2
+    z_grip = -PLUG[2] / 2 + grip[2] / 2
+    body += _box_collision("core", core, (0, 0, z_core), _props("compliant", 1e9, mu=0.3))
+    body += _box_visual("core", core, (0, 0, z_core), (0.9, 0.55, 0.1, 1))
+    body += _box_collision("grip", grip, (0, 0, z_grip), _props("compliant", 5e7, mu=0.8))
+    body += _box_visual("grip", grip, (0, 0, z_grip), (0.15, 0.15, 0.15, 1))
+    return _sdf("plug", "plug", body, "Square plug; origin at its centre, tip at +z.")
 
 
 def socket_sdf() -> str:

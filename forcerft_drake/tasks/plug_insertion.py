@@ -6,12 +6,18 @@ import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.parsing import Parser
 
-from forcerft_drake.model_files import PLUG, SOCKET_DEPTH, SOCKET_HOLE, object_path
+from forcerft_drake.model_files import (
+    PLUG,
+    PLUG_GRIP_PROUD,
+    SOCKET_DEPTH,
+    SOCKET_HOLE,
+    object_path,
+)
 from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
 from forcerft_drake.tasks.base import IdleController, InitialState, Task, body_pose
 from forcerft_drake.tasks.insertion import InsertionController, down_pose, grasp_transform
 
-GRASP_DEPTH = 0.015  # m the plug top stands above the TCP: the pads hold its top 30 mm
+GRASP_DEPTH = 0.012  # m the plug top stands above the TCP: the pads hold its rubber grip
 INSERTED_TOLERANCE = 0.002  # m: plug bottom at most this far above the socket floor
 RELEASED_WIDTH = PLUG[1] + 0.008  # m: fingers opened clear of the plug
 
@@ -54,7 +60,8 @@ class PlugInsertion(Task):
                     @ RigidTransform([0, 0, -PLUG[2] / 2]))
         entry = [socket[0], socket[1], SOCKET_DEPTH, socket[3]]
         return InitialState(
-            seed=seed, tcp_pose=tcp, gripper_width=PLUG[1] - 0.0004, gripper_command=0.0,
+            seed=seed, tcp_pose=tcp,
+            gripper_width=PLUG[1] + 2 * PLUG_GRIP_PROUD - 0.0004, gripper_command=0.0,
             objects={"plug": pose_to_vector(X_W_plug).tolist()},
             params={"socket": socket, "grasp": grasp, "entry_z": SOCKET_DEPTH,
                     "goal_depth_z": 0.0,

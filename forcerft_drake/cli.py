@@ -1,0 +1,161 @@
+"""The ``forcerft`` command."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from forcerft_drake.errors import ForceRFTError
+
+DESCRIPTION = """ForceRFT on Drake: simulated FR3 station, contact tasks and controllers.
+
+commands:
+  run       run one episode of a scenario and write summary.json, replay.html, diagram.svg
+  draw      render a scenario's diagram graph to SVG or PNG
+  evaluate  run many seeded episodes of a scenario and count successes (R29)
+"""
+
+
+def _scenario_and_task(path: str):
+    from forcerft_drake.scenario import load_scenario
+    from forcerft_drake.tasks import make_task
+
+    scenario = load_scenario(path)
+    return scenario, make_task(scenario.task)
+
+
+def cmd_run(args) -> int:
+    from forcerft_drake.episode import run_episode
+    from forcerft_drake.outputs import fresh_directory, write_atomic
+    from forcerft_drake.render import render_graphviz
+
+    scenario, task = _scenario_and_task(args.scenario)
+    seed = scenario.seed if args.seed is None else args.seed
+    controller = args.controller or scenario.controller
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}_seed{seed}_{stamp}"
+    out = fresh_directory(out)
+    meshcat = None
+    if not args.no_replay:
+        from pydrake.geometry import Meshcat
+
+        meshcat = Meshcat()
+    print(f"running {scenario.name} ({task.name}, {controller} controller, seed {seed})",
+          file=sys.stderr)
+    from tqdm import tqdm
+
+    with tqdm(total=task.time_limit, unit="sim s", disable=args.quiet,
+              bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}]") as bar:
+        def progress(t):
+            bar.update(t - bar.n)
+
+        result, diagram = run_episode(task, seed, controller, scenario.station, meshcat,
+                                      progress)
+    summary = result.to_dict()
+    summary["scenario"] = scenario.name
+    summary["instruction"] = task.instruction
+    write_atomic(out / "summary.json", json.dumps(summary, indent=2))
+    if meshcat is not None:
+        write_atomic(out / "replay.html", meshcat.StaticHtml())
+    write_atomic(out / "diagram.svg", render_graphviz(diagram.GetGraphvizString(2), "svg"))
+    verdict = "success" if result.success else (
+        f"protective stop ({result.stop_cause})" if result.protective_stop else "timeout")
+    print(f"{verdict} after {result.duration:.1f} s (real-time factor "
+          f"{result.real_time_factor:.2f}); wrote {out}")
+    return 0
+
+
+def cmd_draw(args) -> int:
+    from forcerft_drake.episode import build_episode
+    from forcerft_drake.outputs import fresh_file, write_atomic
+    from forcerft_drake.render import render_graphviz
+
+    scenario, task = _scenario_and_task(args.scenario)
+    out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}_diagram.svg"
+    fmt = out.suffix.lstrip(".").lower()
+    if fmt not in ("svg", "png"):
+        raise ForceRFTError(f"unsupported diagram format {out.suffix!r} (use .svg or .png)")
+    out = fresh_file(out)
+    init = task.sample_initial_state(scenario.seed)
+    diagram, _, _ = build_episode(task, init, scenario.controller, scenario.station)
+    write_atomic(out, render_graphviz(diagram.GetGraphvizString(args.depth), fmt))
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from forcerft_drake.evaluation import evaluate
+    from forcerft_drake.outputs import fresh_file, write_atomic
+
+    scenario, task = _scenario_and_task(args.scenario)
+    controller = args.controller or scenario.controller
+    if args.episodes < 1:
+        raise ForceRFTError("--episodes must be at least 1")
+    out = fresh_file(Path(args.out))
+    report = evaluate(scenario, controller, range(args.first_seed,
+                                                  args.first_seed + args.episodes),
+                      jobs=args.jobs, quiet=args.quiet)
+    write_atomic(out, json.dumps(report, indent=2))
+    print(f"{task.name} / {controller}: {report['successes']}/{report['episodes']} "
+          f"successes; wrote {out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="forcerft", description=DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    run = sub.add_parser("run", help="run one episode of a scenario",
+                         description="Run one simulated episode and write summary.json, a "
+                         "self-contained Meshcat replay.html and the diagram's diagram.svg.")
+    run.add_argument("scenario", help="scenario YAML file (see diagrams/)")
+    run.add_argument("--seed", type=int, help="initial-state seed (default: the scenario's)")
+    run.add_argument("--out", help="output directory, must be new or empty "
+                     "(default: runs/<scenario>_seed<N>_<time>)")
+    run.add_argument("--controller", choices=["expert", "nominal", "idle"],
+                     help="override the scenario's controller")
+    run.add_argument("--no-replay", action="store_true", help="skip the Meshcat replay")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=cmd_run)
+
+    draw = sub.add_parser("draw", help="render a scenario's diagram graph",
+                          description="Render the episode diagram of a scenario with pydot.")
+    draw.add_argument("scenario", help="scenario YAML file")
+    draw.add_argument("--out", help="output .svg or .png, must not exist "
+                      "(default: runs/<scenario>_diagram.svg)")
+    draw.add_argument("--depth", type=int, default=1,
+                      help="subdiagram depth to expand (default 1)")
+    draw.set_defaults(func=cmd_draw)
+
+    ev = sub.add_parser("evaluate", help="success count over seeded episodes",
+                        description="Run --episodes seeded episodes (seeds first-seed, "
+                        "first-seed+1, ...) and write per-episode results as JSON.")
+    ev.add_argument("scenario", help="scenario YAML file")
+    ev.add_argument("--controller", choices=["expert", "nominal", "idle"],
+                    help="override the scenario's controller")
+    ev.add_argument("--episodes", type=int, default=30)
+    ev.add_argument("--first-seed", type=int, default=1000)
+    ev.add_argument("--jobs", type=int, default=1, help="parallel worker processes")
+    ev.add_argument("--out", required=True, help="output JSON file, must not exist")
+    ev.add_argument("--quiet", action="store_true", help="no progress bar")
+    ev.set_defaults(func=cmd_evaluate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ForceRFTError as error:
+        print(f"forcerft: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

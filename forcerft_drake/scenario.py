@@ -1,0 +1,81 @@
+"""Scenario files (``diagrams/*.yaml``): which task, which controller, station parameters."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from forcerft_drake.errors import ForceRFTError
+from forcerft_drake.stations.impedance import ImpedanceParams
+from forcerft_drake.stations.sim_station import StationConfig
+from forcerft_drake.tasks import CONTROLLERS, TASKS
+
+
+@dataclass
+class Scenario:
+    name: str
+    task: str
+    controller: str = "expert"
+    seed: int = 0
+    station: StationConfig = field(default_factory=StationConfig)
+
+
+def _check_keys(section: str, data: dict, allowed: set[str]) -> None:
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ForceRFTError(f"{section}: unknown key(s) {', '.join(unknown)} "
+                            f"(allowed: {', '.join(sorted(allowed))})")
+
+
+def _field_names(cls) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls)}
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Parse and validate a scenario file; every problem is one ForceRFTError line."""
+    path = Path(path)
+    if not path.is_file():
+        raise ForceRFTError(f"scenario file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise ForceRFTError(f"{path}: malformed YAML{where}") from None
+    if not isinstance(data, dict):
+        raise ForceRFTError(f"{path}: expected a mapping at the top level")
+    _check_keys(str(path), data, {"task", "controller", "seed", "station"})
+    if "task" not in data:
+        raise ForceRFTError(f"{path}: missing required key 'task'")
+    task = data["task"]
+    if task not in TASKS:
+        raise ForceRFTError(
+            f"{path}: unknown task {task!r} (choose from {', '.join(sorted(TASKS))})")
+    controller = data.get("controller", "expert")
+    if controller not in CONTROLLERS:
+        raise ForceRFTError(f"{path}: unknown controller {controller!r} "
+                            f"(choose from {', '.join(CONTROLLERS)})")
+    seed = data.get("seed", 0)
+    if not isinstance(seed, int) or isinstance(seed, bool):
+        raise ForceRFTError(f"{path}: seed must be an integer, got {seed!r}")
+    station = data.get("station") or {}
+    if not isinstance(station, dict):
+        raise ForceRFTError(f"{path}: 'station' must be a mapping")
+    _check_keys(f"{path}: station", station, _field_names(StationConfig))
+    impedance = station.get("impedance") or {}
+    if not isinstance(impedance, dict):
+        raise ForceRFTError(f"{path}: 'station.impedance' must be a mapping")
+    _check_keys(f"{path}: station.impedance", impedance, _field_names(ImpedanceParams))
+    try:
+        config = StationConfig.from_dict(station)
+    except (TypeError, ValueError) as error:
+        raise ForceRFTError(f"{path}: station: {error}") from None
+    if not (0 < config.time_step <= 0.005):
+        raise ForceRFTError(f"{path}: station.time_step must be in (0, 0.005] s")
+    if config.camera_width < 8 or config.camera_height < 8:
+        raise ForceRFTError(f"{path}: camera size must be at least 8x8")
+    return Scenario(name=path.stem, task=task, controller=controller, seed=seed,
+                    station=config)

@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# One-time (and idempotent) set-up: a virtual environment in .venv with forcerft_drake and
+# its development tools. Finds any Python >= 3.12 (PYTHON, python3.13, python3.12, pyenv's
+# 3.12.x, python3). Re-installs only when pyproject.toml changed.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+python_ok() { "$1" -c 'import sys; sys.exit(0 if sys.version_info >= (3, 12) else 1)' 2>/dev/null; }
+
+find_python() {
+  local candidates=()
+  [ -n "${PYTHON:-}" ] && candidates+=("$PYTHON")
+  candidates+=(python3.13 python3.12)
+  if command -v pyenv >/dev/null 2>&1; then
+    local v
+    for v in $(pyenv versions --bare 2>/dev/null | grep -E '^3\.1[2-9]' | sort -rV); do
+      candidates+=("$(pyenv root)/versions/$v/bin/python")
+    done
+  fi
+  candidates+=(python3 python)
+  local c
+  for c in "${candidates[@]}"; do
+    if command -v "$c" >/dev/null 2>&1 && python_ok "$c"; then
+      command -v "$c"; return 0
+    fi
+  done
+  return 1
+}
+
+if [ ! -x .venv/bin/python ] || ! python_ok .venv/bin/python; then
+  PY=$(find_python) || { echo "setup: no Python >= 3.12 found (set PYTHON=/path/to/python3.12)" >&2; exit 1; }
+  echo "setup: creating .venv with $PY" >&2
+  rm -rf .venv
+  "$PY" -m venv .venv
+fi
+
+stamp=.venv/.forcerft-installed
+want=$(sha256sum pyproject.toml | cut -d' ' -f1)
+if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
+  echo "setup: installing forcerft_drake[dev] into .venv (first time: several minutes)" >&2
+  .venv/bin/python -m pip install --quiet --upgrade pip
+  .venv/bin/python -m pip install --quiet -e '.[dev]'
+  echo "$want" > "$stamp"
+fi
