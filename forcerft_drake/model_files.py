@@ -124,7 +124,8 @@ def fr3_urdf() -> str:
         )
         out.append("  </link>\n")
     out.append('  <link name="fr3_link8"/>\n')
-    for i, ((xyz, rpy), (lo, hi, vel, eff)) in enumerate(zip(FR3_JOINTS, FR3_LIMITS), 1):
+    for i, ((xyz, rpy), (lo, hi, vel, eff)) in enumerate(
+            zip(FR3_JOINTS, FR3_LIMITS, strict=True), 1):
         out.append(
             f'  <joint name="fr3_joint{i}" type="revolute">\n'
             f'    <parent link="fr3_link{i - 1}"/><child link="fr3_link{i}"/>\n'

@@ -147,7 +147,7 @@ class SimStation(Diagram):
             "camera_ext": (world_id, look_at([1.05, 0.0, 0.55], [0.5, 0.0, 0.0]), 1.0),
             # D405-like, on the gripper body, looking along the fingers.
             "camera_wrist": (gripper_id, RigidTransform(
-                RotationMatrix.MakeXRotation(-0.35), [0.0, -0.065, 0.03]), 1.4),
+                RotationMatrix.MakeXRotation(-0.45), [0.0, -0.07, 0.095]), 1.4),
         }
         for name, (parent, X, fov) in mounts.items():
             sensor = builder.AddSystem(make_rgbd_sensor(parent, X, w, h, fov))

@@ -79,9 +79,11 @@ class Task(ABC):
     def after_advance(self, station, context) -> None:
         """Called by the episode loop between simulator advances (root context): the place
         for changes a system may not make itself, such as removing wiped-off geometry."""
+        return None
 
     def connect_controller(self, builder, station, controller) -> None:
         """Wire privileged inputs of a scripted controller, if it has any."""
+        return None
 
 
 def body_pose(plant, plant_context, name: str) -> RigidTransform:

@@ -64,15 +64,25 @@ class WhiteboardMarks(LeafSystem):
             return
         X = self.get_input_port(1).Eval(context)[self._eraser_index]
         V = self.get_input_port(2).Eval(context)[self._eraser_index]
-        speed = float(np.linalg.norm(V.translational()[:2]))
-        # Cell centres in the eraser frame, projected on the board plane.
-        R = X.rotation().matrix()
-        d = self.cells - X.translation()[:2]
-        local = d @ R[:2, :2]
-        under = (np.abs(local[:, 0]) <= FELT_HALF[0]) & (np.abs(local[:, 1]) <= FELT_HALF[1])
-        wipe = (force - MIN_WIPE_FORCE) / REFERENCE_FORCE * speed * UPDATE_PERIOD
-        ink[under] = np.maximum(0.0, ink[under] - wipe / CLEAN_DISTANCE)
+        ink = wipe_cells(ink, self.cells, X, V.translational(), force, UPDATE_PERIOD)
         discrete_state.set_value(self._ink, ink)
+
+
+def wipe_cells(ink: np.ndarray, cells: np.ndarray, X_W_eraser: RigidTransform,
+               velocity: np.ndarray, force: float, dt: float) -> np.ndarray:
+    """Ink left after ``dt`` s of the felt pressing with ``force`` N while sliding at
+    ``velocity`` (world, m/s): cells under the felt footprint lose
+    (force - MIN) / REFERENCE * |v_xy| * dt / CLEAN_DISTANCE of their ink."""
+    ink = np.array(ink, dtype=float)
+    if force <= MIN_WIPE_FORCE:
+        return ink
+    speed = float(np.linalg.norm(np.asarray(velocity)[:2]))
+    R = X_W_eraser.rotation().matrix()
+    local = (np.asarray(cells) - X_W_eraser.translation()[:2]) @ R[:2, :2]
+    under = (np.abs(local[:, 0]) <= FELT_HALF[0]) & (np.abs(local[:, 1]) <= FELT_HALF[1])
+    wipe = (force - MIN_WIPE_FORCE) / REFERENCE_FORCE * speed * dt
+    ink[under] = np.maximum(0.0, ink[under] - wipe / CLEAN_DISTANCE)
+    return ink
 
 
 def remove_wiped_geometry(scene_graph, sg_context, source_id, geometry_ids, ink,

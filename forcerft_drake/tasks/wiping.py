@@ -7,7 +7,7 @@ from pydrake.geometry import Box, Role
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.parsing import Parser
 
-from forcerft_drake.model_files import BOARD, ERASER, object_path
+from forcerft_drake.model_files import ERASER, object_path
 from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
 from forcerft_drake.tasks.base import (
     IdleController,

@@ -1,0 +1,64 @@
+"""Real-time factor of the SimStation with the scripted expert, per task (issue 2).
+
+    .venv/bin/python scripts/benchmark_station.py [--seeds 1000 1001 1002] [--repeats 3]
+
+Each (task, seed) episode is simulated ``--repeats`` times; the script prints the median
+real-time factor (simulated s / wall s, excluding diagram construction) per task, and a
+split of one episode's wall time into the plant's contact step and the Python systems.
+Run it on an otherwise idle machine: timings on two shared cores are noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import json
+import pstats
+import statistics
+
+from forcerft_drake.episode import run_episode
+from forcerft_drake.stations.sim_station import StationConfig
+from forcerft_drake.tasks import TASKS, make_task
+
+
+def python_share(task, seed) -> float:
+    """Fraction of wall time spent in the project's Python systems (controller, sensors)."""
+    profile = cProfile.Profile()
+    profile.enable()
+    run_episode(task, seed, "expert", StationConfig())
+    profile.disable()
+    stats = pstats.Stats(profile)
+    total = own = 0.0
+    for (filename, _, _), (_, _, tottime, cumtime, _) in stats.stats.items():
+        total = max(total, cumtime)
+        if "forcerft_drake" in filename and "episode.py" not in filename:
+            own += tottime
+    return own / total if total else 0.0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1000, 1001, 1002])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--tasks", nargs="+", default=sorted(TASKS))
+    args = parser.parse_args()
+    report = {}
+    for name in args.tasks:
+        task = make_task(name)
+        factors = []
+        for seed in args.seeds:
+            for _ in range(args.repeats):
+                result, _ = run_episode(task, seed, "expert", StationConfig())
+                factors.append(result.real_time_factor)
+        report[name] = {"median_real_time_factor": statistics.median(factors),
+                        "min": min(factors), "max": max(factors), "runs": len(factors),
+                        "python_systems_share": python_share(task, args.seeds[0])}
+        print(f"{name:15s} median RTF {report[name]['median_real_time_factor']:.2f} "
+              f"(min {min(factors):.2f}, max {max(factors):.2f}, {len(factors)} runs); "
+              f"Python systems {100 * report[name]['python_systems_share']:.0f}% of wall time",
+              flush=True)
+    print(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,89 @@
+"""The forcerft command: bad input is one line and a non-zero exit, nothing is overwritten;
+`run` writes the summary, the replay and the diagram."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from forcerft_drake.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
+PLUG = str(REPO / "diagrams" / "plug_insertion.yaml")
+
+
+def error_line(capsys, argv) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    return err
+
+
+@pytest.mark.parametrize("content, message", [
+    ("task: [plug\n", "malformed YAML at line"),
+    ("task: plug_in_hole\n", "unknown task 'plug_in_hole'"),
+    ("task: plug_insertion\ncontroler: expert\n", "unknown key(s) controler"),
+    ("task: plug_insertion\nstation:\n  impedance:\n    stifness: 3\n", "stifness"),
+    ("task: plug_insertion\nstation:\n  time_step: 0.05\n", "time_step"),
+    ("- just\n- a list\n", "expected a mapping"),
+    ("controller: expert\n", "missing required key 'task'"),
+])
+def test_bad_scenarios_are_one_line_errors(tmp_path, capsys, content, message):
+    scenario = tmp_path / "bad.yaml"
+    scenario.write_text(content)
+    out = tmp_path / "out"
+    assert message in error_line(capsys, ["run", str(scenario), "--out", str(out)])
+    assert not out.exists()
+
+
+def test_missing_scenario_file(tmp_path, capsys):
+    assert "not found" in error_line(capsys, ["draw", str(tmp_path / "none.yaml")])
+
+
+def test_unwritable_output_directory(tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("keep me")
+    err = error_line(capsys, ["run", PLUG, "--out", str(blocker / "sub")])
+    assert "not writable" in err
+    assert blocker.read_text() == "keep me"
+
+
+def test_existing_output_is_never_overwritten(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "summary.json").write_text("earlier result")
+    assert "not empty" in error_line(capsys, ["run", PLUG, "--out", str(out)])
+    assert (out / "summary.json").read_text() == "earlier result"
+    figure = tmp_path / "graph.svg"
+    figure.write_text("earlier figure")
+    assert "already exists" in error_line(capsys, ["draw", PLUG, "--out", str(figure)])
+    assert figure.read_text() == "earlier figure"
+
+
+def test_help_everywhere():
+    for argv in (["--help"], ["run", "--help"], ["draw", "--help"], ["evaluate", "--help"]):
+        done = subprocess.run([sys.executable, "-m", "forcerft_drake.cli", *argv],
+                              capture_output=True, text=True)
+        assert done.returncode == 0 and "usage: forcerft" in done.stdout
+
+
+def test_draw_renders_svg_and_png(tmp_path):
+    assert main(["draw", PLUG, "--out", str(tmp_path / "d.svg")]) == 0
+    svg = (tmp_path / "d.svg").read_text()
+    assert "<svg" in svg and "sim_station" in svg and "expert_controller" in svg
+    assert main(["draw", PLUG, "--out", str(tmp_path / "d.png")]) == 0
+    assert (tmp_path / "d.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_run_writes_summary_replay_and_diagram(tmp_path):
+    out = tmp_path / "episode"
+    assert main(["run", PLUG, "--seed", "1", "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["success"] is True and summary["protective_stop"] is False
+    assert 0 < summary["duration"] < 60
+    assert summary["final_task_state"]["plug_bottom_height"] < 0.002
+    html = (out / "replay.html").read_text()
+    assert html.startswith("<!DOCTYPE html>") or "<html" in html[:200]
+    assert "<svg" in (out / "diagram.svg").read_text()

@@ -1,0 +1,86 @@
+"""Scripted controllers alone in a tiny diagram: they use only the policy's ports, and the
+expert reacts to the wrist wrench where the nominal controller does not."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from forcerft_drake.tasks import make_task
+
+
+def drive(controller, s, w, duration, extra=None, memory=None):
+    builder = DiagramBuilder()
+    builder.AddSystem(controller)
+    for name, value in {"tcp_state": s, "wrench": w, **(extra or {})}.items():
+        source = builder.AddSystem(ConstantVectorSource(np.asarray(value, float)))
+        builder.Connect(source.get_output_port(), controller.GetInputPort(name))
+    simulator = Simulator(builder.Build())
+    if memory is not None:
+        controller.GetMyMutableContextFromRoot(simulator.get_mutable_context()) \
+            .get_mutable_abstract_state(0).set_value(memory)
+    simulator.AdvanceTo(duration)
+    context = controller.GetMyContextFromRoot(simulator.get_context())
+    return (context.get_abstract_state(0).get_value(),
+            controller.GetOutputPort("tcp_target").Eval(context),
+            controller.GetOutputPort("gripper_target").Eval(context))
+
+
+def plug_at_rim_state(task, init, controller):
+    """A measured TCP state with the plug bottom resting at the socket's rim."""
+    x, y, _, _ = init.params["perceived"]["fixture"]
+    X = controller.tcp_for([x, y, init.params["entry_z"] + 0.0005])
+    from forcerft_drake.stations.kinematics import pose_to_vector
+
+    return np.concatenate([pose_to_vector(X), [init.gripper_width]])
+
+
+@pytest.mark.parametrize("kind", ["expert", "nominal", "idle"])
+def test_outputs_start_at_the_initial_pose_and_grasp(kind):
+    task = make_task("plug_insertion")
+    init = task.sample_initial_state(0)
+    controller = task.make_controller(kind, init)
+    context = controller.CreateDefaultContext()  # before the first 10 Hz decision
+    np.testing.assert_allclose(controller.GetOutputPort("tcp_target").Eval(context),
+                               init.tcp_pose)
+    assert controller.GetOutputPort("gripper_target").Eval(context)[0] == init.gripper_command
+
+
+def test_expert_starts_a_search_when_it_feels_the_rim_nominal_does_not():
+    task = make_task("plug_insertion")
+    init = task.sample_initial_state(0)
+    pressing = np.array([0, 0, 8.0, 0, 0, 0])  # the rim pushes back
+    phases = {}
+    for kind in ("expert", "nominal"):
+        controller = task.make_controller(kind, init)
+        s = plug_at_rim_state(task, init, controller)
+        descending = {"phase": "descend", "z_cmd": init.params["entry_z"], "t_phase": 0.0}
+        memory, _, _ = drive(controller, s, pressing, 1.0, memory=descending)
+        phases[kind] = memory["phase"]
+    assert phases == {"expert": "search", "nominal": "descend"}
+
+
+def test_idle_never_moves():
+    task = make_task("ring_on_peg")
+    init = task.sample_initial_state(2)
+    controller = task.make_controller("idle", init)
+    s = np.concatenate([init.tcp_pose, [init.gripper_width]])
+    _, target, gripper = drive(controller, s, np.array([0, 0, 30.0, 0, 0, 0]), 2.0)
+    np.testing.assert_allclose(target, init.tcp_pose)
+    assert gripper[0] == init.gripper_command
+
+
+def test_wiping_expert_regulates_press_force_from_the_wrench():
+    task = make_task("wiping")
+    init = task.sample_initial_state(0)
+    cells = sum(len(s) for s in init.params["strokes"])
+    depths = {}
+    for fz in (2.0, 25.0):  # too light, too hard
+        controller = task.make_controller("expert", init)
+        s = np.concatenate([init.tcp_pose, [init.gripper_width]])
+        wiping = {"phase": "wipe", "stroke": 0, "z": 0.01, "passes": 0, "leg": 1}
+        memory, _, _ = drive(controller, s, [0, 0, fz, 0, 0, 0], 0.25,
+                             extra={"ink": np.ones(cells)}, memory=wiping)
+        depths[fz] = memory["z"]
+    assert depths[2.0] < 0.01 < depths[25.0]  # presses deeper when light, backs off when hard
