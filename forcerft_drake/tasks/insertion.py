@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
-from forcerft_drake.stations.kinematics import vector_to_pose
+from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
 from forcerft_drake.tasks.base import ScriptedController
 
 APPROACH_HEIGHT = 0.03  # m above the entry, where the descent starts
@@ -31,6 +31,35 @@ def grasp_transform(params: dict) -> RigidTransform:
     the closing axis) and the object's reference depth below the TCP."""
     return RigidTransform(RotationMatrix.MakeYRotation(params["tilt"]),
                           [params["dx"], 0.0, params["depth"] + params["dz"]])
+
+
+def sample_grasp(rng, depth: float, dz: float = 0.003) -> dict:
+    return {"dx": float(rng.uniform(-0.003, 0.003)), "dz": float(rng.uniform(-dz, dz)),
+            "tilt": float(np.deg2rad(rng.uniform(-1.5, 1.5))), "depth": depth}
+
+
+def perceive_grasp(rng, grasp: dict) -> dict:
+    """The controllers' estimate of the in-hand pose: 0.5 mm / 0.3 deg error."""
+    return {"dx": grasp["dx"] + float(rng.normal(0, 0.0005)),
+            "dz": grasp["dz"] + float(rng.normal(0, 0.0005)),
+            "tilt": grasp["tilt"] + float(np.deg2rad(rng.normal(0, 0.3))),
+            "depth": grasp["depth"]}
+
+
+def perceive_fixture(rng, fixture: list[float], sigma_xy: float = 0.0025) -> list[float]:
+    """A camera-grade estimate of the opening: 2.5 mm (clipped at 6 mm) and 0.5 deg; several
+    times the clearance, so the first descent usually meets the rim."""
+    err = np.clip(rng.normal(0, sigma_xy, 2), -0.006, 0.006)
+    return [fixture[0] + float(err[0]), fixture[1] + float(err[1]), fixture[2],
+            fixture[3] + float(np.deg2rad(rng.normal(0, 0.5)))]
+
+
+def held_object_pose(tcp_pose, grasp: dict, half_length: float) -> list[float]:
+    """World pose (x y z r p y) of an object held with ``grasp`` whose body origin lies
+    ``half_length`` above its reference (bottom) point."""
+    X = (vector_to_pose(tcp_pose) @ grasp_transform(grasp)
+         @ RigidTransform([0, 0, -half_length]))
+    return pose_to_vector(X).tolist()
 
 
 def down_pose(xyz, yaw: float) -> RigidTransform:

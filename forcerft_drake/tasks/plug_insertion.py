@@ -13,34 +13,18 @@ from forcerft_drake.model_files import (
     SOCKET_HOLE,
     object_path,
 )
-from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
 from forcerft_drake.tasks.base import IdleController, InitialState, Task, body_pose
-from forcerft_drake.tasks.insertion import InsertionController, down_pose, grasp_transform
+from forcerft_drake.tasks.insertion import (
+    InsertionController,
+    held_object_pose,
+    perceive_fixture,
+    perceive_grasp,
+    sample_grasp,
+)
 
 GRASP_DEPTH = 0.012  # m the plug top stands above the TCP: the pads hold its rubber grip
 INSERTED_TOLERANCE = 0.002  # m: plug bottom at most this far above the socket floor
 RELEASED_WIDTH = PLUG[1] + 0.008  # m: fingers opened clear of the plug
-
-
-def sample_grasp(rng, depth: float, dz: float = 0.003) -> dict:
-    return {"dx": float(rng.uniform(-0.003, 0.003)), "dz": float(rng.uniform(-dz, dz)),
-            "tilt": float(np.deg2rad(rng.uniform(-1.5, 1.5))), "depth": depth}
-
-
-def perceive_grasp(rng, grasp: dict) -> dict:
-    """The controllers' estimate of the in-hand pose: 0.5 mm / 0.3 deg error."""
-    return {"dx": grasp["dx"] + float(rng.normal(0, 0.0005)),
-            "dz": grasp["dz"] + float(rng.normal(0, 0.0005)),
-            "tilt": grasp["tilt"] + float(np.deg2rad(rng.normal(0, 0.3))),
-            "depth": grasp["depth"]}
-
-
-def perceive_fixture(rng, fixture: list[float], sigma_xy: float = 0.0025) -> list[float]:
-    """A camera-grade estimate of the opening: 2.5 mm (clipped at 6 mm) and 0.5 deg; several
-    times the clearance, so the first descent usually meets the rim."""
-    err = np.clip(rng.normal(0, sigma_xy, 2), -0.006, 0.006)
-    return [fixture[0] + float(err[0]), fixture[1] + float(err[1]), fixture[2],
-            fixture[3] + float(np.deg2rad(rng.normal(0, 0.5)))]
 
 
 class PlugInsertion(Task):
@@ -56,13 +40,11 @@ class PlugInsertion(Task):
         tcp = [socket[0] + float(rng.uniform(-0.08, 0.08)),
                socket[1] + float(rng.uniform(-0.08, 0.08)), float(rng.uniform(0.17, 0.24)),
                np.pi, 0.0, float(rng.uniform(-0.4, 0.4))]
-        X_W_plug = (vector_to_pose(tcp) @ grasp_transform(grasp)
-                    @ RigidTransform([0, 0, -PLUG[2] / 2]))
         entry = [socket[0], socket[1], SOCKET_DEPTH, socket[3]]
         return InitialState(
             seed=seed, tcp_pose=tcp,
             gripper_width=PLUG[1] + 2 * PLUG_GRIP_PROUD - 0.0004, gripper_command=0.0,
-            objects={"plug": pose_to_vector(X_W_plug).tolist()},
+            objects={"plug": held_object_pose(tcp, grasp, PLUG[2] / 2)},
             params={"socket": socket, "grasp": grasp, "entry_z": SOCKET_DEPTH,
                     "goal_depth_z": 0.0,
                     "perceived": {"fixture": perceive_fixture(rng, entry),
@@ -99,6 +81,3 @@ class PlugInsertion(Task):
         if kind == "idle":
             return IdleController(init)
         return InsertionController(init, use_force=(kind == "expert"), symmetry=4)
-
-
-__all__ = ["PlugInsertion", "down_pose"]

@@ -13,10 +13,14 @@ from forcerft_drake.model_files import (
     RING_OUTER,
     object_path,
 )
-from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
 from forcerft_drake.tasks.base import IdleController, InitialState, Task, body_pose
-from forcerft_drake.tasks.insertion import InsertionController, grasp_transform
-from forcerft_drake.tasks.plug_insertion import perceive_fixture, perceive_grasp, sample_grasp
+from forcerft_drake.tasks.insertion import (
+    InsertionController,
+    held_object_pose,
+    perceive_fixture,
+    perceive_grasp,
+    sample_grasp,
+)
 
 RING_GRASP_DEPTH = 0.018  # m from the TCP down to the ring bottom
 PEG_BASE_TOP = 0.01  # m: the base plate stands on the table
@@ -38,12 +42,10 @@ class RingOnPeg(Task):
         grasp = sample_grasp(rng, RING_GRASP_DEPTH, dz=0.002)
         tcp = [peg[0] + float(rng.uniform(-0.08, 0.08)), peg[1] + float(rng.uniform(-0.08, 0.08)),
                float(rng.uniform(0.15, 0.22)), np.pi, 0.0, float(rng.uniform(-0.6, 0.6))]
-        X_W_ring = (vector_to_pose(tcp) @ grasp_transform(grasp)
-                    @ RigidTransform([0, 0, -RING_HEIGHT / 2]))
         entry = [peg[0], peg[1], PEG_BASE_TOP + PEG_HEIGHT, 0.0]
         return InitialState(
             seed=seed, tcp_pose=tcp, gripper_width=GRIP_WIDTH - 0.0004, gripper_command=0.0,
-            objects={"ring": pose_to_vector(X_W_ring).tolist()},
+            objects={"ring": held_object_pose(tcp, grasp, RING_HEIGHT / 2)},
             params={"peg": peg, "grasp": grasp, "entry_z": PEG_BASE_TOP + PEG_HEIGHT,
                     "goal_depth_z": PEG_BASE_TOP,
                     "perceived": {"fixture": perceive_fixture(rng, entry),

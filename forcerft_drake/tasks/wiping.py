@@ -8,7 +8,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.parsing import Parser
 
 from forcerft_drake.model_files import ERASER, object_path
-from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
+from forcerft_drake.stations.kinematics import vector_to_pose
 from forcerft_drake.tasks.base import (
     IdleController,
     InitialState,
@@ -16,7 +16,7 @@ from forcerft_drake.tasks.base import (
     Task,
     body_pose,
 )
-from forcerft_drake.tasks.insertion import grasp_transform
+from forcerft_drake.tasks.insertion import grasp_transform, held_object_pose
 from forcerft_drake.tasks.whiteboard import CELL, WhiteboardMarks, remove_wiped_geometry
 
 GRASP_DEPTH = 0.015  # m the eraser top stands above the TCP
@@ -50,11 +50,9 @@ class Wiping(Task):
         tcp = [board[0] + float(rng.uniform(-0.06, 0.06)),
                board[1] + float(rng.uniform(-0.1, 0.1)), float(rng.uniform(0.16, 0.22)),
                np.pi, 0.0, float(rng.uniform(-0.3, 0.3))]
-        X_W_eraser = (vector_to_pose(tcp) @ grasp_transform(grasp)
-                      @ RigidTransform([0, 0, -ERASER[2] / 2]))
         return InitialState(
             seed=seed, tcp_pose=tcp, gripper_width=ERASER[1] - 0.0004, gripper_command=0.0,
-            objects={"eraser": pose_to_vector(X_W_eraser).tolist()},
+            objects={"eraser": held_object_pose(tcp, grasp, ERASER[2] / 2)},
             params={"board": board, "strokes": strokes, "grasp": grasp})
 
     def add_scene(self, plant, init: InitialState) -> dict:
