@@ -1,4 +1,5 @@
-"""The robot and task-object description files in ``models/``, and their dimensions.
+"""The robot and task-object description files in ``models/``, and their dimensions (R32:
+FR3 + Robotiq 2F-85 + OnRobot HEX-E, modelled from their public data).
 
 The files are committed; the task code imports the dimensions from here, so the two cannot
 disagree. Regenerate the files after changing a parameter:
