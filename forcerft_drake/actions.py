@@ -1,0 +1,130 @@
+"""The coordinate maths of ForceRFT, in one place: relative actions (R3), the action
+normalizer N_a and its inverse, re-anchoring of chunk actions (R12), the residual bound
+c_res (R16) and the composition of a residual proposal (R17).
+
+Vectors are numpy arrays with the last axis of size 7 = (x, y, z, roll, pitch, yaw, gripper)
+for states and absolute targets; arrays with leading batch axes work everywhere. Angles are
+radians; relative RPY differences live in [-pi, pi).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+POSITION = slice(0, 3)
+ROTATION = slice(3, 6)
+POSE = slice(0, 6)
+GRIPPER = 6
+ACTION_SIZE = 7
+
+C_NORM = 0.1  # R16
+D_MAX_TRANSLATION = 1e-3  # m per translation axis (R16)
+D_MAX_ROTATION = float(np.deg2rad(0.5))  # rad per RPY axis (R16)
+
+
+def wrap_angle(angle):
+    """Wrap to [-pi, pi) (R3): pi maps to -pi."""
+    return (np.asarray(angle, dtype=float) + np.pi) % (2 * np.pi) - np.pi
+
+
+def relative(target, state) -> np.ndarray:
+    """``target ⊖ state`` (R3): base-frame position difference, component-wise RPY difference
+    wrapped to [-pi, pi), gripper entry absolute."""
+    target = np.asarray(target, dtype=float)
+    state = np.asarray(state, dtype=float)
+    out = np.array(target, dtype=float, copy=True)
+    out[..., POSITION] = target[..., POSITION] - state[..., POSITION]
+    out[..., ROTATION] = wrap_angle(target[..., ROTATION] - state[..., ROTATION])
+    return out
+
+
+def absolute(delta, state) -> np.ndarray:
+    """Inverse of :func:`relative`: the absolute target whose difference from ``state`` is
+    ``delta``, RPY wrapped to [-pi, pi)."""
+    delta = np.asarray(delta, dtype=float)
+    state = np.asarray(state, dtype=float)
+    out = np.array(delta, dtype=float, copy=True)
+    out[..., POSITION] = state[..., POSITION] + delta[..., POSITION]
+    out[..., ROTATION] = wrap_angle(state[..., ROTATION] + delta[..., ROTATION])
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class ActionNormalizer:
+    """N_a (R3): per-axis (x - mean) / std, frozen after SFT."""
+
+    mean: np.ndarray
+    std: np.ndarray
+
+    def __post_init__(self):
+        mean = np.asarray(self.mean, dtype=float).reshape(-1)
+        std = np.asarray(self.std, dtype=float).reshape(-1)
+        if mean.shape != (ACTION_SIZE,) or std.shape != (ACTION_SIZE,):
+            raise ValueError(f"action statistics must have {ACTION_SIZE} entries, got "
+                             f"mean {mean.shape} and std {std.shape}")
+        if not np.all(np.isfinite(mean)) or not np.all(np.isfinite(std)) or np.any(std <= 0):
+            raise ValueError("action statistics must be finite with positive std")
+        object.__setattr__(self, "mean", mean)
+        object.__setattr__(self, "std", std)
+
+    def normalize(self, delta) -> np.ndarray:
+        return (np.asarray(delta, dtype=float) - self.mean) / self.std
+
+    def denormalize(self, action) -> np.ndarray:
+        return np.asarray(action, dtype=float) * self.std + self.mean
+
+    def to_dict(self) -> dict:
+        return {"mean": self.mean.tolist(), "std": self.std.tolist()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ActionNormalizer:
+        return cls(np.asarray(data["mean"]), np.asarray(data["std"]))
+
+    @classmethod
+    def identity(cls) -> ActionNormalizer:
+        return cls(np.zeros(ACTION_SIZE), np.ones(ACTION_SIZE))
+
+
+def to_model(target, state, normalizer: ActionNormalizer) -> np.ndarray:
+    """A_s(ā) = N_a(ā ⊖ s) (R3)."""
+    return normalizer.normalize(relative(target, state))
+
+
+def from_model(action, state, normalizer: ActionNormalizer) -> np.ndarray:
+    """A_s⁻¹(a): the absolute target of a normalized relative action (R3)."""
+    return absolute(normalizer.denormalize(action), state)
+
+
+def reanchor(chunk_action, request_state, decision_state,
+             normalizer: ActionNormalizer) -> tuple[np.ndarray, float]:
+    """R12: ``b_n = P_TCP · A_{s_n}[A_{s_req}⁻¹(a_ij)]`` and the base gripper command.
+
+    Recovers the absolute target from the request state, re-expresses it relative to the
+    state measured at decision n and keeps the six pose coordinates (normalized); the base
+    gripper command is the chunk action's absolute gripper opening (m)."""
+    target = from_model(chunk_action, request_state, normalizer)
+    return to_model(target, decision_state, normalizer)[..., POSE], target[..., GRIPPER]
+
+
+def residual_bound(action_std, c_norm: float = C_NORM,
+                   d_max_translation: float = D_MAX_TRANSLATION,
+                   d_max_rotation: float = D_MAX_ROTATION) -> float:
+    """R16: c_res = min(c_norm, min_j d_j^max / sigma_j) over the six pose axes."""
+    sigma = np.asarray(action_std, dtype=float).reshape(-1)[:6]
+    if sigma.shape != (6,) or np.any(sigma <= 0):
+        raise ValueError("need six positive pose-axis action stds")
+    d_max = np.array([d_max_translation] * 3 + [d_max_rotation] * 3)
+    return float(min(c_norm, np.min(d_max / sigma)))
+
+
+def compose_proposal(b_n, residual, decision_state, gripper: float,
+                     normalizer: ActionNormalizer) -> np.ndarray:
+    """R17: a_n = b_n + π(z_n) in decision-relative normalized coordinates, converted to an
+    absolute TCP target with the same measured state; the gripper follows ``gripper``
+    (the base command during autonomous execution)."""
+    action = np.empty(ACTION_SIZE)
+    action[POSE] = np.asarray(b_n, dtype=float) + np.asarray(residual, dtype=float)
+    action[GRIPPER] = normalizer.normalize(np.r_[np.zeros(6), gripper])[GRIPPER]
+    return from_model(action, decision_state, normalizer)
