@@ -1,0 +1,1 @@
+"""The LeafSystems that carry the method (DESIGN.md), one module each."""
