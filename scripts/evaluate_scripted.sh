@@ -15,3 +15,4 @@ for pair in plug_insertion:expert ring_on_peg:expert wiping:expert \
   .venv/bin/forcerft evaluate "diagrams/$task.yaml" --controller "$controller" \
     --episodes 30 --first-seed 1000 --jobs "$jobs" --quiet --out "$file"
 done
+.venv/bin/python scripts/summarize_eval.py "$out"

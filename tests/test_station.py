@@ -10,6 +10,7 @@ from pydrake.systems.sensors import ImageRgb8U
 from forcerft_drake.stations.impedance import STATUS_SIZE
 from forcerft_drake.stations.sim_station import SimStation, StationConfig
 from forcerft_drake.tasks import make_task
+from forcerft_drake.tasks.base import InitialState, Task
 
 
 @pytest.fixture(scope="module")
@@ -63,39 +64,62 @@ def test_wrench_at_rest_is_only_the_held_object(held_still):
     np.testing.assert_allclose(w[:3], [0, 0, -0.05 * 9.81], atol=0.05)
 
 
-def test_empty_gripper_at_rest_reads_zero_within_0_05_newton():
-    from forcerft_drake.tasks.base import InitialState, Task
+class EmptyTable(Task):
+    """Nothing on the table: the station alone."""
 
-    class EmptyTable(Task):
-        name, instruction, time_limit = "empty", "", 1.0
+    name, instruction, time_limit = "empty", "", 1.0
 
-        def sample_initial_state(self, seed):
-            return InitialState(seed, [0.5, 0.0, 0.3, np.pi, 0, 0], 0.085, 0.085)
+    def sample_initial_state(self, seed):
+        return InitialState(seed, [0.5, 0.0, 0.3, np.pi, 0, 0], 0.085, 0.085)
 
-        def add_scene(self, plant, init):
-            return None
+    def add_scene(self, plant, init):
+        return None
 
-        def task_state(self, station, context):
-            return {}
+    def task_state(self, station, context):
+        return {}
 
-        def is_success(self, state):
-            return False
+    def is_success(self, state):
+        return False
 
-        def make_controller(self, kind, init):
-            raise NotImplementedError
+    def make_controller(self, kind, init):
+        raise NotImplementedError
 
+
+def empty_station_run(target, duration, sample_every=None):
     task = EmptyTable()
     init = task.sample_initial_state(0)
     builder = DiagramBuilder()
     station = builder.AddSystem(SimStation(task, init, StationConfig(cameras=False)))
-    target = builder.AddSystem(ConstantVectorSource(np.asarray(init.tcp_pose)))
+    source = builder.AddSystem(ConstantVectorSource(np.asarray(target, float)))
     gripper = builder.AddSystem(ConstantVectorSource([0.085]))
-    builder.Connect(target.get_output_port(), station.GetInputPort("tcp_target"))
+    builder.Connect(source.get_output_port(), station.GetInputPort("tcp_target"))
     builder.Connect(gripper.get_output_port(), station.GetInputPort("gripper_target"))
     simulator = Simulator(builder.Build())
     station.set_initial_state(simulator.get_mutable_context())
-    simulator.AdvanceTo(1.0)
-    w = station.GetOutputPort("wrench").Eval(station.GetMyContextFromRoot(
-        simulator.get_context()))
+    context = station.GetMyContextFromRoot(simulator.get_context())
+    samples = []
+    t = 0.0
+    step = sample_every or duration
+    while t < duration - 1e-9:
+        t += step
+        simulator.AdvanceTo(t)
+        samples.append(station.GetOutputPort("tcp_state").Eval(context).copy())
+    return station, context, np.array(samples)
+
+
+def test_empty_gripper_at_rest_reads_zero_within_0_05_newton():
+    station, context, _ = empty_station_run([0.5, 0.0, 0.3, np.pi, 0, 0], 1.0)
+    w = station.GetOutputPort("wrench").Eval(context)
     assert np.linalg.norm(w[:3]) < 0.05
     assert np.linalg.norm(w[3:]) < 0.005
+
+
+def test_impedance_tracks_a_5_cm_step_smoothly():
+    """Interpolated and critically damped: reaches the target, never overshoots by > 2 mm."""
+    _, _, samples = empty_station_run([0.55, 0.0, 0.3, np.pi, 0, 0], 2.0, sample_every=0.02)
+    x = samples[:, 0]
+    assert x.max() < 0.55 + 0.002
+    assert abs(x[-1] - 0.55) < 0.001
+    assert np.all(np.abs(samples[:, 1]) < 0.002) and np.all(np.abs(samples[:, 2] - 0.3) < 0.003)
+    speeds = np.abs(np.diff(x)) / 0.02
+    assert speeds.max() < 0.3  # the reference never moves faster than 0.25 m/s
