@@ -21,18 +21,24 @@ from forcerft_drake.stations.sim_station import StationConfig
 from forcerft_drake.tasks import TASKS, make_task
 
 
+CALLBACKS = ("impedance.py", "_update"), ("base.py", "_tick"), ("whiteboard.py", "_update")
+
+
 def python_share(task, seed) -> float:
-    """Fraction of wall time spent in the project's Python systems (controller, sensors)."""
+    """Fraction of wall time inside the project's per-step Python callbacks (impedance loop
+    with its F/T and workspace checks, the 10 Hz scripted controller, the whiteboard ink),
+    the rest being the plant's contact step and the framework. Measured under cProfile, which
+    inflates Python time, so this is an upper bound."""
     profile = cProfile.Profile()
     profile.enable()
     run_episode(task, seed, "expert", StationConfig())
     profile.disable()
     stats = pstats.Stats(profile)
     total = own = 0.0
-    for (filename, _, _), (_, _, tottime, cumtime, _) in stats.stats.items():
+    for (filename, _, function), (_, _, _, cumtime, _) in stats.stats.items():
         total = max(total, cumtime)
-        if "forcerft_drake" in filename and "episode.py" not in filename:
-            own += tottime
+        if any(filename.endswith(f) and function == name for f, name in CALLBACKS):
+            own += cumtime
     return own / total if total else 0.0
 
 
