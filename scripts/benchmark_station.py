@@ -20,7 +20,6 @@ from forcerft_drake.episode import run_episode
 from forcerft_drake.stations.sim_station import StationConfig
 from forcerft_drake.tasks import TASKS, make_task
 
-
 CALLBACKS = ("impedance.py", "_update"), ("base.py", "_tick"), ("whiteboard.py", "_update")
 
 

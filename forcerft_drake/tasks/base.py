@@ -90,6 +90,20 @@ def body_pose(plant, plant_context, name: str) -> RigidTransform:
     return plant.EvalBodyPoseInWorld(plant_context, plant.GetBodyByName(name))
 
 
+def pose_in_fixture(station, context, body: str, fixture: str) -> RigidTransform:
+    """Privileged pose of ``body`` in the frame of the (welded) ``fixture`` body."""
+    plant = station.plant
+    plant_context = plant.GetMyContextFromRoot(context)
+    return body_pose(plant, plant_context, fixture).inverse() @ body_pose(
+        plant, plant_context, body)
+
+
+def measured_width(station, context) -> float:
+    """The gripper opening as the station measures it (tcp_state[6])."""
+    return float(station.GetOutputPort("tcp_state").Eval(
+        station.GetMyContextFromRoot(context))[6])
+
+
 # ---------------------------------------------------------------------------------------------
 class ScriptedController(LeafSystem):
     """Base of the scripted task controllers: decides at 10 Hz through the policy's ports.

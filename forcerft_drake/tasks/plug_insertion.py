@@ -13,7 +13,13 @@ from forcerft_drake.model_files import (
     SOCKET_HOLE,
     object_path,
 )
-from forcerft_drake.tasks.base import IdleController, InitialState, Task, body_pose
+from forcerft_drake.tasks.base import (
+    IdleController,
+    InitialState,
+    Task,
+    measured_width,
+    pose_in_fixture,
+)
 from forcerft_drake.tasks.insertion import (
     InsertionController,
     held_object_pose,
@@ -59,18 +65,12 @@ class PlugInsertion(Task):
         parser.AddModels(str(object_path("plug")))
 
     def task_state(self, station, context) -> dict:
-        plant = station.plant
-        pc = plant.GetMyContextFromRoot(context)
-        X_plug = body_pose(plant, pc, "plug")
-        X_socket = body_pose(plant, pc, "socket")
-        X_rel = X_socket.inverse() @ X_plug  # plug in socket frame (hole bottom at origin)
+        X_rel = pose_in_fixture(station, context, "plug", "socket")  # hole bottom at origin
         bottom = X_rel @ np.array([0, 0, PLUG[2] / 2])
-        width = station.GetOutputPort("tcp_state").Eval(
-            station.GetMyContextFromRoot(context))[6]
         return {"plug_bottom_height": float(bottom[2]),
                 "plug_offset_xy": [float(X_rel.translation()[0]),
                                    float(X_rel.translation()[1])],
-                "gripper_width": float(width)}
+                "gripper_width": measured_width(station, context)}
 
     def is_success(self, state: dict) -> bool:
         inside = max(abs(v) for v in state["plug_offset_xy"]) < SOCKET_HOLE / 2

@@ -13,7 +13,13 @@ from forcerft_drake.model_files import (
     RING_OUTER,
     object_path,
 )
-from forcerft_drake.tasks.base import IdleController, InitialState, Task, body_pose
+from forcerft_drake.tasks.base import (
+    IdleController,
+    InitialState,
+    Task,
+    measured_width,
+    pose_in_fixture,
+)
 from forcerft_drake.tasks.insertion import (
     InsertionController,
     held_object_pose,
@@ -59,18 +65,12 @@ class RingOnPeg(Task):
         parser.AddModels(str(object_path("ring")))
 
     def task_state(self, station, context) -> dict:
-        plant = station.plant
-        pc = plant.GetMyContextFromRoot(context)
-        X_ring = body_pose(plant, pc, "ring")
-        X_peg = body_pose(plant, pc, "peg")
-        X_rel = X_peg.inverse() @ X_ring
-        width = station.GetOutputPort("tcp_state").Eval(
-            station.GetMyContextFromRoot(context))[6]
+        X_rel = pose_in_fixture(station, context, "ring", "peg")
         axis_tilt = float(np.arccos(np.clip(abs(X_rel.rotation().matrix()[2, 2]), -1, 1)))
         return {"ring_bottom_height": float(X_rel.translation()[2] - RING_HEIGHT / 2),
                 "ring_offset_xy": [float(X_rel.translation()[0]),
                                    float(X_rel.translation()[1])],
-                "ring_tilt": axis_tilt, "gripper_width": float(width)}
+                "ring_tilt": axis_tilt, "gripper_width": measured_width(station, context)}
 
     def is_success(self, state: dict) -> bool:
         around = np.hypot(*state["ring_offset_xy"]) < 0.004  # the peg is through the ring
