@@ -172,8 +172,3 @@ class SimStation(Diagram):
         for joint in FINGER_JOINTS:
             self.plant.GetJointByName(joint).set_translation(plant_context, half)
         self.task.set_initial_state(self, context, init)
-
-    def tcp_pose(self, context) -> RigidTransform:
-        plant_context = self.plant.GetMyContextFromRoot(context)
-        return self.plant.EvalBodyPoseInWorld(
-            plant_context, self.plant.GetBodyByName("gripper_base")) @ X_GRIPPER_TCP
