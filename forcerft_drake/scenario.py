@@ -75,6 +75,10 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ForceRFTError(f"{path}: station: {error}") from None
     if not (0 < config.time_step <= 0.005):
         raise ForceRFTError(f"{path}: station.time_step must be in (0, 0.005] s")
+    if config.contact_approximation not in (None, "sap", "lagged", "similar"):
+        # The coupled, PD-driven fingers need one of the SAP-based approximations.
+        raise ForceRFTError(f"{path}: station.contact_approximation must be sap, lagged or "
+                            f"similar, got {config.contact_approximation!r}")
     if config.camera_width < 8 or config.camera_height < 8:
         raise ForceRFTError(f"{path}: camera size must be at least 8x8")
     return Scenario(name=path.stem, task=task, controller=controller, seed=seed,

@@ -27,6 +27,7 @@ def error_line(capsys, argv) -> str:
     ("task: plug_insertion\ncontroler: expert\n", "unknown key(s) controler"),
     ("task: plug_insertion\nstation:\n  impedance:\n    stifness: 3\n", "stifness"),
     ("task: plug_insertion\nstation:\n  time_step: 0.05\n", "time_step"),
+    ("task: plug_insertion\nstation:\n  contact_approximation: tamsi\n", "sap, lagged or"),
     ("- just\n- a list\n", "expected a mapping"),
     ("controller: expert\n", "missing required key 'task'"),
 ])
