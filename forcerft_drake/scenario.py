@@ -30,6 +30,23 @@ def _check_keys(section: str, data: dict, allowed: set[str]) -> None:
                             f"(allowed: {', '.join(sorted(allowed))})")
 
 
+def _check_types(section: str, obj) -> None:
+    """Each value must have the type of its field's default (ints pass for floats)."""
+    for f in dataclasses.fields(obj):
+        default = getattr(type(obj)(), f.name) if f.name != "impedance" else None
+        value = getattr(obj, f.name)
+        if default is None or value is None:
+            continue
+        expected = (int, float) if isinstance(default, float) else type(default)
+        if isinstance(value, bool) != isinstance(default, bool) or not isinstance(value,
+                                                                                  expected):
+            raise ForceRFTError(f"{section}.{f.name} must be {type(default).__name__}, "
+                                f"got {value!r}")
+        if isinstance(default, list) and (len(value) != len(default) or not all(
+                isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
+            raise ForceRFTError(f"{section}.{f.name} must be {len(default)} numbers")
+
+
 def _field_names(cls) -> set[str]:
     return {f.name for f in dataclasses.fields(cls)}
 
@@ -73,6 +90,8 @@ def load_scenario(path: str | Path) -> Scenario:
         config = StationConfig.from_dict(station)
     except (TypeError, ValueError) as error:
         raise ForceRFTError(f"{path}: station: {error}") from None
+    _check_types(f"{path}: station", config)
+    _check_types(f"{path}: station.impedance", config.impedance)
     if not (0 < config.time_step <= 0.005):
         raise ForceRFTError(f"{path}: station.time_step must be in (0, 0.005] s")
     if config.contact_approximation not in (None, "sap", "lagged", "similar"):

@@ -28,6 +28,10 @@ def error_line(capsys, argv) -> str:
     ("task: plug_insertion\nstation:\n  impedance:\n    stifness: 3\n", "stifness"),
     ("task: plug_insertion\nstation:\n  time_step: 0.05\n", "time_step"),
     ("task: plug_insertion\nstation:\n  contact_approximation: tamsi\n", "sap, lagged or"),
+    ("task: plug_insertion\nstation:\n  camera_width: wide\n", "camera_width must be int"),
+    ("task: plug_insertion\nstation:\n  impedance:\n    max_force: [1]\n", "max_force"),
+    ("task: plug_insertion\nstation:\n  impedance:\n    workspace_lower: [0, 1]\n",
+     "workspace_lower must be 3 numbers"),
     ("- just\n- a list\n", "expected a mapping"),
     ("controller: expert\n", "missing required key 'task'"),
 ])
