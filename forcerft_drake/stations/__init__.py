@@ -1,0 +1,1 @@
+"""Stations behind the port contract of DESIGN.md: SimStation (simulated FR3)."""
