@@ -1,0 +1,101 @@
+"""ChunkScheduler: dispatches prior chunks at the 10 Hz decisions (R9-R12).
+
+Drake runs all updates of one tick on the pre-update state, so a base command held only in
+discrete state would reach the ResidualActor one decision late. ``base_command`` is therefore
+an output computed from the stored (immutable) ChunkSchedule and the inputs at the current
+time; the periodic update stores the same decision. The acceptance of the previous dispatch
+must come from a state output (the station's ``command_status``), so no algebraic loop forms.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+from forcerft_drake.actions import ActionNormalizer, reanchor
+from forcerft_drake.systems.chunk_schedule import ChunkSchedule, Selection
+from forcerft_drake.systems.motion_prior import Message
+
+DECISION_PERIOD = 0.1  # s, nominal 10 Hz (R17)
+
+
+class ChunkScheduler(LeafSystem):
+    """Inputs ``tcp_state`` (7), ``chunk`` (Message from the MotionPrior), ``takeover`` (1:
+    1 while a human has control), ``dispatch_accepted`` (1: whether the controller accepted
+    the previous dispatch, R4/R10). Outputs ``base_command`` (6: b_n, R12), ``base_gripper``
+    (1: m), ``selection`` (3: valid, chunk request id, slot) and ``request`` (Message). With
+    no chunk to dispatch (waiting for the prior, or during a takeover) base command and
+    gripper are NaN: downstream holds the existing command, which is no new decision (R20)."""
+
+    def __init__(self, normalizer: ActionNormalizer, period: float = DECISION_PERIOD):
+        super().__init__()
+        self._normalizer = normalizer
+        self._tcp_state = self.DeclareVectorInputPort("tcp_state", 7)
+        self._chunk = self.DeclareAbstractInputPort("chunk", AbstractValue.Make(Message()))
+        self._takeover = self.DeclareVectorInputPort("takeover", 1)
+        self._accepted = self.DeclareVectorInputPort("dispatch_accepted", 1)
+        self._state = self.DeclareAbstractState(AbstractValue.Make(
+            {"schedule": ChunkSchedule(), "in_takeover": False, "awaiting": False}))
+        self.DeclareVectorOutputPort("base_command", 6, self._calc_base)
+        self.DeclareVectorOutputPort("base_gripper", 1, self._calc_gripper)
+        self.DeclareVectorOutputPort("selection", 3, self._calc_selection)
+        self.DeclareAbstractOutputPort("request", lambda: AbstractValue.Make(Message()),
+                                       self._calc_request,
+                                       {self.abstract_state_ticket(self._state)})
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+
+    def _decide(self, context) -> tuple[dict, Selection | None]:
+        """The decision at the current time from the stored state and the inputs (pure)."""
+        memory = context.get_abstract_state(self._state).get_value()
+        t = context.get_time()
+        schedule: ChunkSchedule = memory["schedule"]
+        if memory["awaiting"]:
+            schedule = schedule.record_dispatch(self._accepted.Eval(context)[0] > 0.5, t)
+        takeover = self._takeover.Eval(context)[0] > 0.5
+        if takeover and not memory["in_takeover"]:
+            schedule = schedule.takeover()
+        elif not takeover and memory["in_takeover"]:
+            schedule = schedule.release(t)
+        chunk = self._chunk.Eval(context).chunk
+        if chunk is not None:
+            schedule = schedule.receive(chunk)
+        selection = None
+        if not takeover:
+            schedule, selection = schedule.select(t)
+        return ({"schedule": schedule, "in_takeover": takeover,
+                 "awaiting": selection is not None}, selection)
+
+    def _base(self, context):
+        _, selection = self._decide(context)
+        if selection is None:
+            return None
+        chunk = selection.chunk
+        return reanchor(chunk.actions[selection.slot], chunk.request_state,
+                        self._tcp_state.Eval(context), self._normalizer)
+
+    def _calc_base(self, context, output):
+        base = self._base(context)
+        output.SetFromVector(np.full(6, np.nan) if base is None else base[0])
+
+    def _calc_gripper(self, context, output):
+        base = self._base(context)
+        output.SetFromVector([np.nan if base is None else float(base[1])])
+
+    def _calc_selection(self, context, output):
+        _, selection = self._decide(context)
+        if selection is None:
+            output.SetFromVector([0.0, -1.0, -1.0])
+        else:
+            output.SetFromVector([1.0, selection.chunk.request_id, selection.slot])
+
+    def _calc_request(self, context, output):
+        schedule = context.get_abstract_state(self._state).get_value()["schedule"]
+        request = None
+        if schedule.pending is not None:
+            request = next(r for r in schedule.requests if r[0] == schedule.pending)
+        output.set_value(Message(request=request))
+
+    def _update(self, context, state):
+        memory, _ = self._decide(context)
+        state.get_mutable_abstract_state(self._state).set_value(memory)
