@@ -1,4 +1,5 @@
-"""Acceptance figures of issue 2, kept out of CI (about an hour on two cores):
+"""Acceptance figures of issue 2 under the R29 protocol (30 seeded trials, success within the
+time limit, a protective stop fails), kept out of CI (about an hour on two cores):
 
     .venv/bin/python -m pytest -m slow tests/test_acceptance_slow.py
 

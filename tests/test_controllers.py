@@ -1,5 +1,6 @@
-"""Scripted controllers alone in a tiny diagram: they use only the policy's ports, and the
-expert reacts to the wrist wrench where the nominal controller does not."""
+"""Scripted controllers of the R28 tasks alone in a tiny diagram: they use only the policy's
+ports (R1 observations in, absolute TCP targets out), and the expert reacts to the wrist
+wrench where the nominal controller does not."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,5 @@
-"""TcpStateSensor, RgbaToRgb and WhiteboardMarks, each alone in a tiny diagram."""
+"""TcpStateSensor (R1 s_t), RgbaToRgb (R1 images) and WhiteboardMarks (R28 wiping), each
+alone in a tiny diagram."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,5 @@
-"""SimStation: the port contract of DESIGN.md (names, sizes, units) and the F/T at rest."""
+"""SimStation: the port contract of DESIGN.md (names, sizes, units: s_t and w_t of R1, the
+accepted-command status of R4) and the F/T at rest."""
 
 import numpy as np
 import pytest
