@@ -32,8 +32,9 @@ def _check_keys(section: str, data: dict, allowed: set[str]) -> None:
 
 def _check_types(section: str, obj) -> None:
     """Each value must have the type of its field's default (ints pass for floats)."""
+    defaults = type(obj)()
     for f in dataclasses.fields(obj):
-        default = getattr(type(obj)(), f.name) if f.name != "impedance" else None
+        default = getattr(defaults, f.name) if f.name != "impedance" else None
         value = getattr(obj, f.name)
         if default is None or value is None:
             continue

@@ -37,6 +37,9 @@ class ChunkScheduler(LeafSystem):
         self._accepted = self.DeclareVectorInputPort("dispatch_accepted", 1)
         self._state = self.DeclareAbstractState(AbstractValue.Make(
             {"schedule": ChunkSchedule(), "in_takeover": False, "awaiting": False}))
+        # One cached decision per context; the three vector outputs read it.
+        self._decision = self.DeclareAbstractOutputPort(
+            "decision", lambda: AbstractValue.Make((None, None)), self._calc_decision)
         self.DeclareVectorOutputPort("base_command", 6, self._calc_base)
         self.DeclareVectorOutputPort("base_gripper", 1, self._calc_gripper)
         self.DeclareVectorOutputPort("selection", 3, self._calc_selection)
@@ -66,24 +69,26 @@ class ChunkScheduler(LeafSystem):
         return ({"schedule": schedule, "in_takeover": takeover,
                  "awaiting": selection is not None}, selection)
 
-    def _base(self, context):
+    def _calc_decision(self, context, output):
+        """(selection, b_n, base gripper) of the decision at the current time."""
         _, selection = self._decide(context)
-        if selection is None:
-            return None
-        chunk = selection.chunk
-        return reanchor(chunk.actions[selection.slot], chunk.request_state,
-                        self._tcp_state.Eval(context), self._normalizer)
+        base = None
+        if selection is not None:
+            chunk = selection.chunk
+            base = reanchor(chunk.actions[selection.slot], chunk.request_state,
+                            self._tcp_state.Eval(context), self._normalizer)
+        output.set_value((selection, base))
 
     def _calc_base(self, context, output):
-        base = self._base(context)
+        _, base = self._decision.Eval(context)
         output.SetFromVector(np.full(6, np.nan) if base is None else base[0])
 
     def _calc_gripper(self, context, output):
-        base = self._base(context)
+        _, base = self._decision.Eval(context)
         output.SetFromVector([np.nan if base is None else float(base[1])])
 
     def _calc_selection(self, context, output):
-        _, selection = self._decide(context)
+        selection, _ = self._decision.Eval(context)
         if selection is None:
             output.SetFromVector([0.0, -1.0, -1.0])
         else:
