@@ -9,6 +9,7 @@ from dataclasses import asdict, dataclass, field
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
+from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.stations.impedance import (
     STATUS_PROTECTIVE_STOP,
     STATUS_STOP_CAUSE,
@@ -44,17 +45,56 @@ class EpisodeResult:
         return data
 
 
+def make_prior_controller(task: Task, init: InitialState, kind: str, config: StationConfig,
+                          prior_path=None, latency: float | None = None):
+    """The ForceRFT controller diagram running a trained prior (R8)."""
+    from forcerft_drake.controller import DEFAULT_LATENCY, ForceRFTController, resolve_prior
+    from forcerft_drake.prior.runtime import load_prior
+
+    if not config.cameras:
+        raise ForceRFTError(f"the {kind} controller needs the cameras (station.cameras: true)")
+    checkpoint = resolve_prior(task.name, kind, prior_path)
+    prior = load_prior(str(checkpoint))
+    if prior.uses_force != (kind == "force_prior"):
+        raise ForceRFTError(f"{checkpoint} is a {prior.policy.config.type} checkpoint, not a "
+                            f"{kind} prior")
+    if prior.image_size != (config.camera_height, config.camera_width):
+        raise ForceRFTError(f"{checkpoint} expects {prior.image_size} images, the station "
+                            f"renders {(config.camera_height, config.camera_width)}")
+    if prior.stats.task != task.name:
+        raise ForceRFTError(f"{checkpoint} was trained on {prior.stats.task}, not {task.name}")
+    controller = ForceRFTController(
+        prior, init, config.time_step, DEFAULT_LATENCY if latency is None else latency,
+        image_size=(config.camera_width, config.camera_height))
+    controller.prior = prior
+    return controller
+
+
 def build_episode(task: Task, init: InitialState, controller_kind: str,
-                  config: StationConfig | None = None, meshcat=None):
+                  config: StationConfig | None = None, meshcat=None, add_systems=None,
+                  prior_path=None, prior_latency: float | None = None):
+    """Station + controller; ``add_systems(builder, station, controller)`` may add taps
+    (recorders) before the diagram is built."""
+    from forcerft_drake.controller import PRIOR_CONTROLLERS
+
+    config = config or StationConfig()
     builder = DiagramBuilder()
     station = builder.AddSystem(SimStation(task, init, config, meshcat))
-    controller = builder.AddSystem(task.make_controller(controller_kind, init))
+    if controller_kind in PRIOR_CONTROLLERS:
+        controller = builder.AddSystem(make_prior_controller(
+            task, init, controller_kind, config, prior_path, prior_latency))
+        for name in ("camera_ext", "camera_wrist", "command_status"):
+            builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
+    else:
+        controller = builder.AddSystem(task.make_controller(controller_kind, init))
     controller.set_name(f"{controller_kind}_controller")
     for name in ("tcp_state", "wrench"):
         builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
     for name in ("tcp_target", "gripper_target"):
         builder.Connect(controller.GetOutputPort(name), station.GetInputPort(name))
     task.connect_controller(builder, station, controller)
+    if add_systems is not None:
+        add_systems(builder, station, controller)
     diagram = builder.Build()
     diagram.set_name(f"{task.name}_{controller_kind}")
     return diagram, station, controller
@@ -62,10 +102,14 @@ def build_episode(task: Task, init: InitialState, controller_kind: str,
 
 def run_episode(task: Task, seed: int, controller_kind: str = "expert",
                 config: StationConfig | None = None, meshcat=None,
-                progress=None) -> tuple[EpisodeResult, object]:
+                progress=None, add_systems=None, prior_path=None,
+                prior_latency: float | None = None) -> tuple[EpisodeResult, object]:
     """Simulate one episode; returns the result and the built diagram."""
     init = task.sample_initial_state(seed)
-    diagram, station, _ = build_episode(task, init, controller_kind, config, meshcat)
+    diagram, station, controller = build_episode(task, init, controller_kind, config, meshcat,
+                                                 add_systems, prior_path, prior_latency)
+    if hasattr(controller, "prior"):
+        controller.prior.reset(seed)
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     station.set_initial_state(context)

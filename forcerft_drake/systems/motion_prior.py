@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
+from pydrake.systems.sensors import ImageRgb8U
 
 from forcerft_drake.systems.chunk_schedule import F_MODEL, HORIZON, Chunk
 
@@ -29,19 +30,26 @@ class Message:
 
 
 class MotionPrior(LeafSystem):
-    """Inputs ``request`` (Message), ``tcp_state`` (7), ``wrench`` (6); output ``chunk``
-    (Message with the newest published Chunk)."""
+    """Inputs ``request`` (Message), ``tcp_state`` (7), ``wrench`` (6, filtered, R1) and one
+    ImageRgb8U input per name in ``cameras``; output ``chunk`` (Message with the newest
+    published Chunk). The policy sees ``{"time", "tcp_state", "wrench", "images": {camera:
+    (H, W, 3) uint8}, "instruction"}``."""
 
     def __init__(self, policy: Callable[[dict], np.ndarray], latency: float = 0.05,
-                 poll_period: float = 1.0 / F_MODEL):
+                 poll_period: float = 1.0 / F_MODEL, cameras: tuple[str, ...] = (),
+                 image_size: tuple[int, int] = (128, 128), instruction: str = ""):
         super().__init__()
         if latency < 0:
             raise ValueError("latency must be non-negative")
         self._policy = policy
         self._latency = latency
+        self._instruction = instruction
         self._request = self.DeclareAbstractInputPort("request", AbstractValue.Make(Message()))
         self._tcp_state = self.DeclareVectorInputPort("tcp_state", 7)
         self._wrench = self.DeclareVectorInputPort("wrench", 6)
+        width, height = image_size
+        self._cameras = {name: self.DeclareAbstractInputPort(
+            name, AbstractValue.Make(ImageRgb8U(width, height))) for name in cameras}
         self._state = self.DeclareAbstractState(AbstractValue.Make(
             {"handled": -1, "in_flight": None, "ready_at": np.inf, "result": None}))
         self.DeclareAbstractOutputPort("chunk", lambda: AbstractValue.Make(Message()),
@@ -60,7 +68,10 @@ class MotionPrior(LeafSystem):
         if request is not None and request[0] != memory["handled"]:
             s = np.array(self._tcp_state.Eval(context))
             observation = {"time": t, "tcp_state": s,
-                           "wrench": np.array(self._wrench.Eval(context))}
+                           "wrench": np.array(self._wrench.Eval(context)),
+                           "images": {name: np.array(port.Eval(context).data)
+                                      for name, port in self._cameras.items()},
+                           "instruction": self._instruction}
             actions = np.asarray(self._policy(observation), dtype=float)
             if actions.shape != (HORIZON, 7):
                 raise ValueError(f"policy returned actions of shape {actions.shape}, "

@@ -1,0 +1,214 @@
+"""Demonstrations as SFT chunks (R2, R3, R5, R7): checked loading, frozen statistics and
+batches of 50-step chunks relative to each frame's measured state.
+
+The dataset is opened with lerobot's own ``LeRobotDataset`` (pyav backend) and read once:
+numeric columns from its parquet table, and each episode's video frames decoded in one
+sequential pass per camera (lerobot's ``decode_video_frames``). Random access per sample
+would decode both videos again for every item of every one of the 10,000 updates.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from forcerft_drake.actions import ActionNormalizer, relative, to_model
+from forcerft_drake.errors import ForceRFTError
+from forcerft_drake.systems.chunk_schedule import F_MODEL, HORIZON
+
+IMAGE_KEYS = ("observation.images.ext", "observation.images.wrist")
+STATE_KEY, WRENCH_KEY, ACTION_KEY = "observation.state", "observation.wrench", "action"
+REQUIRED_SHAPES = {STATE_KEY: (7,), WRENCH_KEY: (6,), ACTION_KEY: (7,)}
+STATS_FILE = "forcerft_prior.json"
+# Floors keep an axis the demonstrations never move (e.g. roll held at pi) from turning
+# sensor noise into huge normalized inputs.
+MIN_STD = {"position": 1e-4, "rotation": 1e-3, "gripper": 1e-4, "force": 0.05,
+           "torque": 0.005}
+
+
+def _floored(std, floors) -> np.ndarray:
+    return np.maximum(np.asarray(std, dtype=float), np.asarray(floors, dtype=float))
+
+
+STATE_FLOORS = [MIN_STD["position"]] * 3 + [MIN_STD["rotation"]] * 3 + [MIN_STD["gripper"]]
+WRENCH_FLOORS = [MIN_STD["force"]] * 3 + [MIN_STD["torque"]] * 3
+
+
+@dataclass(frozen=True, eq=False)
+class PriorStats:
+    """The frozen demonstration statistics of one prior (R2, R3, R16)."""
+
+    state_mean: np.ndarray
+    state_std: np.ndarray
+    wrench_mean: np.ndarray
+    wrench_std: np.ndarray
+    action: ActionNormalizer
+    instruction: str
+    task: str
+
+    def normalize_state(self, s) -> np.ndarray:
+        return (np.asarray(s, dtype=float) - self.state_mean) / self.state_std
+
+    def normalize_wrench(self, w) -> np.ndarray:
+        return (np.asarray(w, dtype=float) - self.wrench_mean) / self.wrench_std
+
+    def to_dict(self) -> dict:
+        return {"state_mean": self.state_mean.tolist(), "state_std": self.state_std.tolist(),
+                "wrench_mean": self.wrench_mean.tolist(),
+                "wrench_std": self.wrench_std.tolist(), "action": self.action.to_dict(),
+                "instruction": self.instruction, "task": self.task}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> PriorStats:
+        arrays = {k: np.asarray(data[k], dtype=float)
+                  for k in ("state_mean", "state_std", "wrench_mean", "wrench_std")}
+        return cls(**arrays, action=ActionNormalizer.from_dict(data["action"]),
+                   instruction=data["instruction"], task=data["task"])
+
+    def save(self, directory: Path, extra: dict | None = None) -> None:
+        from forcerft_drake.outputs import write_atomic
+
+        write_atomic(Path(directory) / STATS_FILE,
+                     json.dumps({**self.to_dict(), **(extra or {})}, indent=2))
+
+    @classmethod
+    def load(cls, directory: Path) -> PriorStats:
+        path = Path(directory) / STATS_FILE
+        if not path.is_file():
+            raise ForceRFTError(f"{directory}: no {STATS_FILE} (not a forcerft prior "
+                                "checkpoint)")
+        try:
+            return cls.from_dict(json.loads(path.read_text()))
+        except (KeyError, ValueError, TypeError) as error:
+            raise ForceRFTError(f"{path}: invalid prior statistics ({error})") from None
+
+
+def open_demos(path: str | Path):
+    """lerobot's LeRobotDataset over a demonstration directory, with its features checked."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    path = Path(path)
+    info = path / "meta" / "info.json"
+    if not info.is_file():
+        raise ForceRFTError(f"{path}: not a LeRobotDataset (no meta/info.json)")
+    features = json.loads(info.read_text()).get("features", {})
+    missing = [k for k in (*IMAGE_KEYS, *REQUIRED_SHAPES) if k not in features]
+    if missing:
+        raise ForceRFTError(f"{path}: dataset lacks feature(s) {', '.join(missing)}")
+    for key, shape in REQUIRED_SHAPES.items():
+        if tuple(features[key]["shape"]) != shape:
+            raise ForceRFTError(f"{path}: feature {key} has shape "
+                                f"{tuple(features[key]['shape'])}, expected {shape}")
+    if round(json.loads(info.read_text()).get("fps", 0)) != round(F_MODEL):
+        raise ForceRFTError(f"{path}: dataset fps must be {round(F_MODEL)} (R5)")
+    try:
+        return LeRobotDataset(f"forcerft/{path.name}", root=path, video_backend="pyav",
+                              delta_timestamps={ACTION_KEY: [k / F_MODEL
+                                                             for k in range(HORIZON)]})
+    except Exception as error:  # lerobot raises many kinds for a damaged dataset
+        raise ForceRFTError(f"{path}: cannot open dataset ({type(error).__name__}: "
+                            f"{str(error).splitlines()[0] if str(error) else ''})") from None
+
+
+class DemoChunks:
+    """All frames of a demonstration dataset in memory, served as 50-step chunks."""
+
+    def __init__(self, dataset, decode_images: bool = True):
+        table = dataset.hf_dataset.with_format("numpy")
+        self.states = np.asarray(table[STATE_KEY], dtype=float)
+        self.wrenches = np.asarray(table[WRENCH_KEY], dtype=float)
+        self.actions = np.asarray(table[ACTION_KEY], dtype=float)
+        self.episode = np.asarray(table["episode_index"], dtype=int)
+        self.timestamps = np.asarray(table["timestamp"], dtype=float)
+        tasks = dataset.meta.tasks
+        self.instruction = str(tasks.index[0]) if len(tasks) else ""
+        self.size = len(self.states)
+        # Last frame index of each frame's episode: chunk slots beyond it are padding.
+        self.episode_end = np.empty(self.size, dtype=int)
+        for ep in np.unique(self.episode):
+            rows = np.flatnonzero(self.episode == ep)
+            self.episode_end[rows] = rows[-1]
+        self.images: dict[str, torch.Tensor] = {}
+        if decode_images:
+            self.images = {key: self._decode(dataset, key) for key in IMAGE_KEYS}
+
+    def _decode(self, dataset, key: str) -> torch.Tensor:
+        """Every frame of ``key``, in table order. Each video file is decoded once from the
+        start (lerobot's per-query decoder re-seeks and costs ~100x more per frame here)."""
+        import av
+
+        decoded: dict[Path, tuple[np.ndarray, np.ndarray]] = {}
+        frames = np.empty((self.size, 3, *self._frame_shape(dataset, key)), dtype=np.uint8)
+        for ep in np.unique(self.episode):
+            rows = np.flatnonzero(self.episode == ep)
+            meta = dataset.meta.episodes[int(ep)]
+            video = dataset.root / dataset.meta.get_video_file_path(int(ep), key)
+            if video not in decoded:
+                with av.open(str(video)) as container:
+                    pictures = [(frame.time, frame.to_ndarray(format="rgb24"))
+                                for frame in container.decode(video=0)]
+                decoded[video] = (np.array([t for t, _ in pictures]),
+                                  np.stack([p for _, p in pictures]))
+            times, pictures = decoded[video]
+            wanted = meta[f"videos/{key}/from_timestamp"] + self.timestamps[rows]
+            nearest = np.abs(times[None, :] - wanted[:, None]).argmin(1)
+            error = np.abs(times[nearest] - wanted).max()
+            if error > 0.5 / F_MODEL:
+                raise ForceRFTError(f"{video}: frames of episode {ep} are missing "
+                                    f"(timestamp off by {error:.3f} s)")
+            frames[rows] = pictures[nearest].transpose(0, 3, 1, 2)
+        return torch.from_numpy(frames)
+
+    @staticmethod
+    def _frame_shape(dataset, key: str) -> tuple[int, int]:
+        height, width, _ = dataset.meta.features[key]["shape"]
+        return int(height), int(width)
+
+    def chunk(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """Absolute targets of the 50 slots after frame ``index`` (the last valid one
+        repeated, as lerobot pads) and the padding mask."""
+        slots = index + np.arange(HORIZON)
+        pad = slots > self.episode_end[index]
+        return self.actions[np.minimum(slots, self.episode_end[index])], pad
+
+    def relative_chunks(self) -> np.ndarray:
+        """``a ⊖ s_req`` (R3, R5) of every valid slot of every chunk, flattened."""
+        out = []
+        for k in range(HORIZON):
+            valid = np.arange(self.size) + k <= self.episode_end
+            rows = np.flatnonzero(valid)
+            out.append(relative(self.actions[rows + k], self.states[rows]))
+        return np.concatenate(out)
+
+    def statistics(self, task: str) -> PriorStats:
+        delta = self.relative_chunks()
+        action_floor = STATE_FLOORS
+        return PriorStats(
+            state_mean=self.states.mean(0),
+            state_std=_floored(self.states.std(0), STATE_FLOORS),
+            wrench_mean=self.wrenches.mean(0),
+            wrench_std=_floored(self.wrenches.std(0), WRENCH_FLOORS),
+            action=ActionNormalizer(delta.mean(0), _floored(delta.std(0), action_floor)),
+            instruction=self.instruction, task=task)
+
+    def batch(self, indices, stats: PriorStats) -> dict:
+        """The raw batch of prior.processor_force_smolvla.prepare_batch (normalized, R2/R3)."""
+        actions, pads = [], []
+        for i in indices:
+            target, pad = self.chunk(int(i))
+            actions.append(to_model(target, self.states[i], stats.action))
+            pads.append(pad)
+        idx = torch.as_tensor(np.asarray(indices))
+        batch = {key: self.images[key][idx].float() / 255.0 for key in IMAGE_KEYS}
+        batch[STATE_KEY] = torch.as_tensor(stats.normalize_state(self.states[indices]),
+                                           dtype=torch.float32)
+        batch[WRENCH_KEY] = torch.as_tensor(stats.normalize_wrench(self.wrenches[indices]),
+                                            dtype=torch.float32)
+        batch[ACTION_KEY] = torch.as_tensor(np.stack(actions), dtype=torch.float32)
+        batch["action_is_pad"] = torch.as_tensor(np.stack(pads))
+        batch["task"] = [stats.instruction] * len(indices)
+        return batch

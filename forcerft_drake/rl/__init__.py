@@ -1,0 +1,1 @@
+"""Online residual learning: networks, replay and eligibility rules, learner (R18-R27)."""
