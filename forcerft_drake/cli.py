@@ -10,12 +10,17 @@ from pathlib import Path
 
 from forcerft_drake.errors import ForceRFTError
 
+# Literal so that `forcerft --help` does not import drake; a test keeps it in sync.
+CONTROLLER_CHOICES = ["expert", "nominal", "idle", "force_prior", "smolvla_sft"]
+
 DESCRIPTION = """ForceRFT on Drake: simulated FR3 station, contact tasks and controllers.
 
 commands:
   run       run one episode of a scenario and write summary.json, replay.html, diagram.svg
   draw      render a scenario's diagram graph to SVG or PNG
   evaluate  run many seeded episodes of a scenario and count successes (R29)
+  collect-demos  record scripted-expert demonstrations as a LeRobotDataset v3
+  train-prior    supervised fine-tuning of the force prior or the SmolVLA-SFT baseline (R7)
 """
 
 
@@ -53,7 +58,8 @@ def cmd_run(args) -> int:
             bar.update(t - bar.n)
 
         result, diagram = run_episode(task, seed, controller, scenario.station, meshcat,
-                                      progress)
+                                      progress, prior_path=scenario.prior,
+                                      prior_latency=scenario.prior_latency)
     summary = result.to_dict()
     summary["scenario"] = scenario.name
     summary["instruction"] = task.instruction
@@ -62,7 +68,8 @@ def cmd_run(args) -> int:
         write_atomic(out / "replay.html", meshcat.StaticHtml())
     write_atomic(out / "diagram.svg", render_graphviz(diagram.GetGraphvizString(2), "svg"))
     verdict = "success" if result.success else (
-        f"protective stop ({result.stop_cause})" if result.protective_stop else "timeout")
+        f"protective stop ({result.stop_cause})" if result.protective_stop else
+        "object lost outside its goal (reset needed)" if result.reset_needed else "timeout")
     print(f"{verdict} after {result.duration:.1f} s (real-time factor "
           f"{result.real_time_factor:.2f}); wrote {out}")
     return 0
@@ -80,7 +87,9 @@ def cmd_draw(args) -> int:
         raise ForceRFTError(f"unsupported diagram format {out.suffix!r} (use .svg or .png)")
     out = fresh_file(out)
     init = task.sample_initial_state(scenario.seed)
-    diagram, _, _ = build_episode(task, init, scenario.controller, scenario.station)
+    diagram, _, _ = build_episode(task, init, scenario.controller, scenario.station,
+                                  prior_path=scenario.prior,
+                                  prior_latency=scenario.prior_latency)
     write_atomic(out, render_graphviz(diagram.GetGraphvizString(args.depth), fmt))
     print(f"wrote {out}")
     return 0
@@ -104,6 +113,51 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def cmd_collect_demos(args) -> int:
+    from tqdm import tqdm
+
+    from forcerft_drake.demos import collect_demos
+    from forcerft_drake.stations.sim_station import StationConfig
+    from forcerft_drake.tasks import make_task
+
+    make_task(args.task)  # an unknown task fails before anything is created
+    config = StationConfig()
+    if args.scenario:
+        from forcerft_drake.scenario import load_scenario
+
+        scenario = load_scenario(args.scenario)
+        if scenario.task != args.task:
+            raise ForceRFTError(f"scenario {args.scenario} is for task {scenario.task}, "
+                                f"not {args.task}")
+        config = scenario.station
+    with tqdm(total=args.episodes, unit="demo", disable=args.quiet) as bar:
+        def progress(summary, result):
+            bar.set_postfix(attempts=summary.attempts, failed=len(summary.seeds_failed))
+            bar.update(len(summary.seeds_kept) - bar.n)
+
+        summary = collect_demos(args.task, args.episodes, Path(args.out), args.first_seed,
+                                args.max_attempts, config, progress)
+    print(f"{summary.task}: {len(summary.seeds_kept)} demonstrations from {summary.attempts} "
+          f"attempts ({summary.frames} frames, {summary.wall_time:.0f} s); wrote {args.out}")
+    return 0
+
+
+def cmd_train_prior(args) -> int:
+    from forcerft_drake.prior.sft import SFTConfig, train_prior
+
+    config = SFTConfig(use_force=not args.no_force, steps=args.steps, seed=args.seed)
+    if args.steps < 1:
+        raise ForceRFTError("--steps must be at least 1")
+    summary = train_prior(Path(args.dataset), Path(args.out), config, resume=args.resume,
+                          progress=not args.quiet,
+                          log=lambda message: print(message, file=sys.stderr))
+    kind = "force prior" if config.use_force else "SmolVLA-SFT prior"
+    print(f"trained the {kind} on {summary['frames']} frames: final loss "
+          f"{summary['final_loss_mean_last_500']:.4f}, median update "
+          f"{1000 * summary['update_time_median_s']:.0f} ms; wrote {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="forcerft", description=DESCRIPTION,
@@ -117,7 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="initial-state seed (default: the scenario's)")
     run.add_argument("--out", help="output directory, must be new or empty "
                      "(default: runs/<scenario>_seed<N>_<time>)")
-    run.add_argument("--controller", choices=["expert", "nominal", "idle"],
+    run.add_argument("--controller", choices=CONTROLLER_CHOICES,
                      help="override the scenario's controller")
     run.add_argument("--no-replay", action="store_true", help="skip the Meshcat replay")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -136,7 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Run --episodes seeded episodes (seeds first-seed, "
                         "first-seed+1, ...) and write per-episode results as JSON.")
     ev.add_argument("scenario", help="scenario YAML file")
-    ev.add_argument("--controller", choices=["expert", "nominal", "idle"],
+    ev.add_argument("--controller", choices=CONTROLLER_CHOICES,
                     help="override the scenario's controller")
     ev.add_argument("--episodes", type=int, default=30)
     ev.add_argument("--first-seed", type=int, default=1000)
@@ -144,12 +198,48 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", required=True, help="output JSON file, must not exist")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
     ev.set_defaults(func=cmd_evaluate)
+
+    demos = sub.add_parser(
+        "collect-demos", help="record scripted-expert demonstrations (LeRobotDataset v3)",
+        description="Run the scripted expert on seeds first-seed, first-seed+1, ... and keep "
+        "the successful episodes as a LeRobotDataset v3 (30 Hz, two RGB videos through pyav, "
+        "observation.state, observation.wrench, action).")
+    demos.add_argument("--task", required=True, help="plug_insertion, ring_on_peg or wiping")
+    demos.add_argument("--episodes", type=int, default=50, help="successful episodes to keep")
+    demos.add_argument("--out", required=True, help="dataset directory, must be new or empty")
+    demos.add_argument("--first-seed", type=int, default=0,
+                       help="first initial-state seed (default 0; evaluation uses 1000+)")
+    demos.add_argument("--max-attempts", type=int,
+                       help="give up after this many episodes (default 3x --episodes)")
+    demos.add_argument("--scenario", help="take station parameters from this scenario file")
+    demos.add_argument("--quiet", action="store_true", help="no progress bar")
+    demos.set_defaults(func=cmd_collect_demos)
+
+    train = sub.add_parser(
+        "train-prior", help="supervised fine-tuning of a prior (R7)",
+        description="Flow-matching SFT on 50-step demonstration chunks relative to the request "
+        "state: 10,000 updates, batch 4, AdamW 1e-4 with 500 warm-up updates and cosine decay "
+        "to 2.5e-6. Checkpoints every 500 updates (atomic); --resume continues.")
+    train.add_argument("--dataset", required=True, help="demonstration dataset directory")
+    train.add_argument("--out", required=True, help="checkpoint directory, must be new "
+                       "(or an interrupted run with --resume)")
+    train.add_argument("--no-force", action="store_true",
+                       help="the SmolVLA-SFT baseline: plain SmolVLA without wrench input")
+    train.add_argument("--steps", type=int, default=10_000, help="updates (default 10000)")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--resume", action="store_true", help="continue an interrupted run")
+    train.add_argument("--quiet", action="store_true", help="no progress bar")
+    train.set_defaults(func=cmd_train_prior)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command in ("run", "evaluate", "train-prior"):
+        import torch
+
+        torch.set_num_threads(1)  # small models on 2 shared cores: one thread is faster
     try:
         return args.func(args)
     except ForceRFTError as error:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, dataclass, field
 
+import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
@@ -19,6 +20,12 @@ from forcerft_drake.stations.sim_station import SimStation, StationConfig
 from forcerft_drake.tasks.base import InitialState, Task
 
 CHECK_PERIOD = 0.1  # s between outcome checks (the decision period)
+# An object that has left the grasp (moved this far relative to the TCP) and lies at rest
+# outside its goal would have to be put back by hand: a within-trial reset, which R29 counts
+# as failure. Ending the episode there saves simulating the rest of the time limit.
+LOST_OFFSET = 0.03  # m
+LOST_SPEED = 0.01  # m/s
+LOST_TIME = 1.0  # s at rest before the trial is called
 
 
 @dataclass
@@ -32,6 +39,7 @@ class EpisodeResult:
     stop_cause: str
     timed_out: bool
     wall_time: float
+    reset_needed: bool = False  # object lost outside its goal (see LOST_OFFSET)
     final_task_state: dict = field(default_factory=dict)
     initial_state: dict = field(default_factory=dict)
 
@@ -119,7 +127,9 @@ def run_episode(task: Task, seed: int, controller_kind: str = "expert",
     simulator.Initialize()
     station_context = station.GetMyContextFromRoot(context)
     status_port = station.GetOutputPort("command_status")
-    success = stopped = False
+    success = stopped = lost = False
+    offset0 = task.initial_grasp_offset(init)
+    at_rest_since = None
     t = 0.0
     while t < task.time_limit - 1e-9:
         t = min(t + CHECK_PERIOD, task.time_limit)
@@ -132,6 +142,14 @@ def run_episode(task: Task, seed: int, controller_kind: str = "expert",
         if task.is_success(task.task_state(station, context)):
             success = True
             break
+        offset, speed = task.grasp_offset(station, context)
+        if np.linalg.norm(offset - offset0) > LOST_OFFSET and speed < LOST_SPEED:
+            at_rest_since = t if at_rest_since is None else at_rest_since
+            if t - at_rest_since >= LOST_TIME - 1e-9:
+                lost = True
+                break
+        else:
+            at_rest_since = None
         if progress is not None:
             progress(t)
     wall = time.perf_counter() - wall_start
@@ -143,6 +161,6 @@ def run_episode(task: Task, seed: int, controller_kind: str = "expert",
         task=task.name, controller=controller_kind, seed=seed, success=success,
         duration=float(context.get_time()), protective_stop=stopped,
         stop_cause=StopCause.NAMES[int(status[STATUS_STOP_CAUSE])],
-        timed_out=not (success or stopped), wall_time=wall,
+        timed_out=not (success or stopped or lost), wall_time=wall, reset_needed=lost,
         final_task_state=task.task_state(station, context), initial_state=init.to_dict())
     return result, diagram

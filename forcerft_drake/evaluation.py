@@ -11,10 +11,14 @@ from tqdm import tqdm
 def _episode(args):
     scenario, controller, seed = args
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import torch
+
+    torch.set_num_threads(1)
     from forcerft_drake.episode import run_episode
     from forcerft_drake.tasks import make_task
 
-    result, _ = run_episode(make_task(scenario.task), seed, controller, scenario.station)
+    result, _ = run_episode(make_task(scenario.task), seed, controller, scenario.station,
+                            prior_path=scenario.prior, prior_latency=scenario.prior_latency)
     return result.to_dict()
 
 
@@ -37,6 +41,7 @@ def evaluate(scenario, controller: str, seeds, jobs: int = 1, quiet: bool = Fals
         "episodes": len(results), "successes": sum(r["success"] for r in results),
         "protective_stops": sum(r["protective_stop"] for r in results),
         "timeouts": sum(r["timed_out"] for r in results),
+        "resets_needed": sum(r.get("reset_needed", False) for r in results),
         "seeds": [r["seed"] for r in results],
         "results": [{k: v for k, v in r.items() if k != "initial_state"} for r in results],
     }

@@ -8,10 +8,13 @@ from pathlib import Path
 
 import yaml
 
+from forcerft_drake.controller import PRIOR_CONTROLLERS
 from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.stations.impedance import ImpedanceParams
 from forcerft_drake.stations.sim_station import StationConfig
 from forcerft_drake.tasks import CONTROLLERS, TASKS
+
+ALL_CONTROLLERS = (*CONTROLLERS, *PRIOR_CONTROLLERS)
 
 
 @dataclass
@@ -21,6 +24,8 @@ class Scenario:
     controller: str = "expert"
     seed: int = 0
     station: StationConfig = field(default_factory=StationConfig)
+    prior: str | None = None  # checkpoint directory (default: the shipped one of the task)
+    prior_latency: float | None = None  # s of simulated inference time
 
 
 def _check_keys(section: str, data: dict, allowed: set[str]) -> None:
@@ -65,7 +70,8 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ForceRFTError(f"{path}: malformed YAML{where}") from None
     if not isinstance(data, dict):
         raise ForceRFTError(f"{path}: expected a mapping at the top level")
-    _check_keys(str(path), data, {"task", "controller", "seed", "station"})
+    _check_keys(str(path), data, {"task", "controller", "seed", "station", "prior",
+                                  "prior_latency"})
     if "task" not in data:
         raise ForceRFTError(f"{path}: missing required key 'task'")
     task = data["task"]
@@ -73,9 +79,22 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ForceRFTError(
             f"{path}: unknown task {task!r} (choose from {', '.join(sorted(TASKS))})")
     controller = data.get("controller", "expert")
-    if controller not in CONTROLLERS:
+    if controller not in ALL_CONTROLLERS:
         raise ForceRFTError(f"{path}: unknown controller {controller!r} "
-                            f"(choose from {', '.join(CONTROLLERS)})")
+                            f"(choose from {', '.join(ALL_CONTROLLERS)})")
+    prior = data.get("prior")
+    if prior is not None:
+        if not isinstance(prior, str):
+            raise ForceRFTError(f"{path}: prior must be a checkpoint directory path")
+        if controller not in PRIOR_CONTROLLERS:
+            raise ForceRFTError(f"{path}: prior is only used by the "
+                                f"{' and '.join(PRIOR_CONTROLLERS)} controllers")
+        # Relative to the scenario file, so a scenario travels with its checkpoint.
+        prior = str((path.parent / prior).resolve()) if not Path(prior).is_absolute() else prior
+    latency = data.get("prior_latency")
+    if latency is not None and (isinstance(latency, bool) or not isinstance(latency, int | float)
+                                or not 0 <= latency <= 1.0):
+        raise ForceRFTError(f"{path}: prior_latency must be a number of seconds in [0, 1]")
     seed = data.get("seed", 0)
     if not isinstance(seed, int) or isinstance(seed, bool):
         raise ForceRFTError(f"{path}: seed must be an integer, got {seed!r}")
@@ -102,4 +121,4 @@ def load_scenario(path: str | Path) -> Scenario:
     if config.camera_width < 8 or config.camera_height < 8:
         raise ForceRFTError(f"{path}: camera size must be at least 8x8")
     return Scenario(name=path.stem, task=task, controller=controller, seed=seed,
-                    station=config)
+                    station=config, prior=prior, prior_latency=latency)

@@ -36,6 +36,7 @@ class Task(ABC):
     name: str
     instruction: str
     time_limit: float  # s (R29)
+    held_object: str  # the body in the gripper at t = 0
     # "lagged": at a 2 ms step SAP's regularized friction lets a pinch grasp creep (a held
     # ring tips over within seconds); lagged holds it and keeps sliding contact smooth.
     contact_approximation: str = "lagged"
@@ -75,6 +76,22 @@ class Task(ABC):
     @abstractmethod
     def make_controller(self, kind: str, init: InitialState) -> LeafSystem:
         """'expert' (force feedback), 'nominal' (no force feedback) or 'idle'."""
+
+    def grasp_offset(self, station, context) -> tuple[np.ndarray, float]:
+        """Position of the held object in the TCP frame and the object's speed (m/s)."""
+        plant = station.plant
+        plant_context = plant.GetMyContextFromRoot(context)
+        X_tcp = vector_to_pose(station.GetOutputPort("tcp_state").Eval(
+            station.GetMyContextFromRoot(context))[:6])
+        body = plant.GetBodyByName(self.held_object)
+        p = X_tcp.inverse() @ body_pose(plant, plant_context, self.held_object).translation()
+        speed = np.linalg.norm(plant.EvalBodySpatialVelocityInWorld(
+            plant_context, body).translational())
+        return p, float(speed)
+
+    def initial_grasp_offset(self, init: InitialState) -> np.ndarray:
+        return vector_to_pose(init.tcp_pose).inverse() @ np.asarray(
+            init.objects[self.held_object][:3])
 
     def after_advance(self, station, context) -> None:
         """Called by the episode loop between simulator advances (root context): the place

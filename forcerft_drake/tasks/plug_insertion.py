@@ -37,6 +37,7 @@ class PlugInsertion(Task):
     name = "plug_insertion"
     instruction = "insert the plug into the socket"
     time_limit = 60.0
+    held_object = "plug"
 
     def sample_initial_state(self, seed: int) -> InitialState:
         rng = np.random.default_rng(seed)

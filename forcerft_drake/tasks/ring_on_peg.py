@@ -39,6 +39,7 @@ class RingOnPeg(Task):
     name = "ring_on_peg"
     instruction = "put the ring on the peg"
     time_limit = 60.0
+    held_object = "ring"
 
     def sample_initial_state(self, seed: int) -> InitialState:
         rng = np.random.default_rng(seed)

@@ -30,6 +30,7 @@ class Wiping(Task):
     name = "wiping"
     instruction = "wipe the whiteboard clean"
     time_limit = 180.0
+    held_object = "eraser"
 
     def sample_initial_state(self, seed: int) -> InitialState:
         rng = np.random.default_rng(seed)

@@ -1,0 +1,64 @@
+"""The trained prior as the MotionPrior's policy callable (R5, R8)."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from forcerft_drake.prior.demo_data import (
+    IMAGE_KEYS,
+    STATE_KEY,
+    WRENCH_KEY,
+    PriorStats,
+)
+
+CAMERA_KEYS = dict(zip(("camera_ext", "camera_wrist"), IMAGE_KEYS, strict=True))
+
+
+class PriorPolicy:
+    """``policy(observation) -> (50, 7)`` actions normalized relative to the observation's
+    state (R3, R5): normalizes state and wrench with the frozen statistics (R2), runs the
+    flow-matching decoder (10 Euler steps, R7) and returns the first 7 action coordinates."""
+
+    def __init__(self, checkpoint: str | Path):
+        from forcerft_drake.prior.factory import load_policy
+
+        self.checkpoint = Path(checkpoint)
+        self.stats = PriorStats.load(self.checkpoint)
+        self.policy = load_policy(self.checkpoint)
+        self.uses_force = self.policy.config.type == "force_smolvla"
+        self.image_size = tuple(self.policy.config.input_features[IMAGE_KEYS[0]].shape[1:])
+
+    def reset(self, seed: int) -> None:
+        """Seed the decoder's noise so that an episode is reproducible."""
+        torch.manual_seed(seed)
+
+    def raw_batch(self, observation: dict) -> dict:
+        batch = {}
+        for camera, key in CAMERA_KEYS.items():
+            image = np.asarray(observation["images"][camera])
+            batch[key] = torch.from_numpy(np.ascontiguousarray(
+                image.transpose(2, 0, 1)))[None].float() / 255.0
+        batch[STATE_KEY] = torch.as_tensor(
+            self.stats.normalize_state(observation["tcp_state"]), dtype=torch.float32)[None]
+        batch[WRENCH_KEY] = torch.as_tensor(
+            self.stats.normalize_wrench(observation["wrench"]), dtype=torch.float32)[None]
+        batch["task"] = [observation.get("instruction") or self.stats.instruction]
+        return batch
+
+    def __call__(self, observation: dict) -> np.ndarray:
+        from forcerft_drake.prior.processor_force_smolvla import prepare_batch
+
+        with torch.inference_mode():
+            chunk = self.policy.predict_action_chunk(
+                prepare_batch(self.policy, self.raw_batch(observation)))
+        return chunk[0, :, :7].double().numpy()
+
+
+@functools.cache
+def load_prior(checkpoint: str) -> PriorPolicy:
+    """One loaded prior per checkpoint and process (episodes of an evaluation share it)."""
+    return PriorPolicy(checkpoint)

@@ -1,0 +1,173 @@
+"""Supervised fine-tuning of the prior (R7): conditional flow matching on 50-step chunks of
+demonstration actions relative to the request state (R3, R5), normalized with frozen
+demonstration statistics (R2), plus the routing regularizers of the force fusion.
+
+10,000 updates, batch 4, AdamW at peak 1e-4 with 500 linear warm-up updates and a cosine
+decay to 2.5e-6. Checkpoints (policy, optimizer, schedule, random generators, counters) are
+written to a temporary directory and renamed into place, so a crash leaves either the
+previous or the new checkpoint, never half of one; ``resume`` continues from the newest.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from forcerft_drake.errors import ForceRFTError
+from forcerft_drake.prior.demo_data import DemoChunks, PriorStats, open_demos
+
+TRAINING_DIR = "training"
+LATEST = "latest"
+FINAL_MARKER = "model.safetensors"
+
+
+@dataclass
+class SFTConfig:
+    use_force: bool = True
+    steps: int = 10_000
+    batch_size: int = 4
+    peak_lr: float = 1e-4
+    warmup_steps: int = 500
+    final_lr: float = 2.5e-6
+    checkpoint_every: int = 500
+    seed: int = 0
+
+
+def learning_rate(step: int, config: SFTConfig) -> float:
+    """R7: linear warm-up to the peak, then cosine decay to the final rate at the last step."""
+    if step < config.warmup_steps:
+        return config.peak_lr * (step + 1) / config.warmup_steps
+    span = max(1, config.steps - config.warmup_steps)
+    progress = min(1.0, (step - config.warmup_steps) / span)
+    return config.final_lr + 0.5 * (config.peak_lr - config.final_lr) * (
+        1 + math.cos(math.pi * progress))
+
+
+def _optimizer(policy, config: SFTConfig):
+    c = policy.config
+    return torch.optim.AdamW(
+        [p for p in policy.parameters() if p.requires_grad], lr=config.peak_lr,
+        betas=tuple(c.optimizer_betas), eps=c.optimizer_eps,
+        weight_decay=c.optimizer_weight_decay)
+
+
+def _save_checkpoint(out: Path, step: int, policy, optimizer, sampler, config: SFTConfig,
+                     stats: PriorStats, losses: list[float]) -> None:
+    from forcerft_drake.outputs import write_atomic
+    from forcerft_drake.prior.factory import save_policy
+
+    root = out / TRAINING_DIR
+    root.mkdir(parents=True, exist_ok=True)
+    name = f"step_{step:06d}"
+    tmp = root / f".{name}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    save_policy(policy, tmp)
+    stats.save(tmp)
+    torch.save({"step": step, "optimizer": optimizer.state_dict(),
+                "torch_rng": torch.get_rng_state(), "sampler": sampler.bit_generator.state,
+                "losses": losses, "config": asdict(config)}, tmp / "training_state.pt")
+    os.replace(tmp, root / name)
+    previous = _latest(out)
+    write_atomic(root / LATEST, name)
+    if previous is not None and previous.name != name:
+        shutil.rmtree(previous, ignore_errors=True)
+
+
+def _latest(out: Path) -> Path | None:
+    marker = out / TRAINING_DIR / LATEST
+    if not marker.is_file():
+        return None
+    path = out / TRAINING_DIR / marker.read_text().strip()
+    return path if (path / "training_state.pt").is_file() else None
+
+
+def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = False,
+                progress: bool = True, log=print) -> dict:
+    """Train one prior; returns a summary with timings. ``out`` must be new (or, with
+    ``resume``, an unfinished run of the same configuration)."""
+    from tqdm import tqdm
+
+    from forcerft_drake.prior.factory import load_policy, make_policy, make_prior_config
+    from forcerft_drake.prior.processor_force_smolvla import prepare_batch
+
+    out = Path(out)
+    if (out / FINAL_MARKER).exists():
+        raise ForceRFTError(f"{out} already holds a trained prior")
+    checkpoint = _latest(out) if resume else None
+    if resume and checkpoint is None:
+        raise ForceRFTError(f"{out}: nothing to resume (no {TRAINING_DIR}/{LATEST})")
+    if not resume and out.exists() and any(out.iterdir()):
+        raise ForceRFTError(f"output directory {out} already exists and is not empty "
+                            "(use --resume to continue an interrupted run)")
+    demos = DemoChunks(open_demos(dataset_dir))
+    task = json.loads((Path(dataset_dir) / "meta" / "info.json").read_text()).get(
+        "robot_type", "")
+    summary_path = Path(dataset_dir) / "forcerft_demos.json"
+    if summary_path.is_file():
+        task = json.loads(summary_path.read_text()).get("task", task)
+    torch.manual_seed(config.seed)
+    sampler = np.random.default_rng(config.seed)
+    if checkpoint is None:
+        stats = demos.statistics(task)
+        policy = make_policy(make_prior_config(use_force=config.use_force))
+        optimizer = _optimizer(policy, config)
+        start, losses = 0, []
+    else:
+        state = torch.load(checkpoint / "training_state.pt", weights_only=False)
+        if state["config"] != asdict(config):
+            raise ForceRFTError(f"{out}: --resume with a different configuration "
+                                f"({state['config']} != {asdict(config)})")
+        stats = PriorStats.load(checkpoint)
+        policy = load_policy(checkpoint)
+        policy.train()
+        optimizer = _optimizer(policy, config)
+        optimizer.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["torch_rng"])
+        sampler.bit_generator.state = state["sampler"]
+        start, losses = state["step"], list(state["losses"])
+        log(f"resuming {out} at update {start}")
+    policy.train()
+    out.mkdir(parents=True, exist_ok=True)
+    clip = policy.config.optimizer_grad_clip_norm
+    step_times = []
+    with tqdm(total=config.steps, initial=start, unit="update", disable=not progress) as bar:
+        for step in range(start, config.steps):
+            tick = time.perf_counter()
+            for group in optimizer.param_groups:
+                group["lr"] = learning_rate(step, config)
+            indices = sampler.integers(0, demos.size, config.batch_size)
+            batch = prepare_batch(policy, demos.batch(indices, stats))
+            loss, info = policy.forward(batch)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), clip)
+            optimizer.step()
+            losses.append(float(loss.detach()))
+            step_times.append(time.perf_counter() - tick)
+            bar.update(1)
+            if step % 50 == 0:
+                bar.set_postfix(loss=f"{np.mean(losses[-50:]):.4f}")
+            done = step + 1
+            if done % config.checkpoint_every == 0 and done < config.steps:
+                _save_checkpoint(out, done, policy, optimizer, sampler, config, stats, losses)
+    from forcerft_drake.prior.factory import save_policy
+
+    policy.eval()
+    summary = {"dataset": str(dataset_dir), "task": task, "config": asdict(config),
+               "frames": demos.size, "final_loss_mean_last_500": float(np.mean(losses[-500:])),
+               "update_time_median_s": float(np.median(step_times)) if step_times else None,
+               "updates_this_run": len(step_times),
+               "wall_time_this_run_s": float(np.sum(step_times))}
+    # Statistics first: the weights file is what marks the prior as complete.
+    stats.save(out, {"use_force": config.use_force, "training": summary})
+    save_policy(policy, out)
+    shutil.rmtree(out / TRAINING_DIR, ignore_errors=True)
+    return summary
