@@ -1,4 +1,5 @@
-"""Markdown table of the success counts written by scripts/evaluate_scripted.sh.
+"""Markdown table of the success counts written by scripts/evaluate_scripted.sh or
+scripts/evaluate_priors.sh (whichever controllers have result files in the folder).
 
     .venv/bin/python scripts/summarize_eval.py [runs/eval_scripted]
 """
@@ -10,13 +11,15 @@ import sys
 from pathlib import Path
 
 TASKS = ["plug_insertion", "ring_on_peg", "wiping"]
-CONTROLLERS = ["expert", "nominal", "idle"]
+CONTROLLERS = ["expert", "nominal", "idle", "smolvla_sft", "force_prior"]
 
 
 def outcome(result: dict) -> str:
     if result["success"]:
         return "success"
-    return f"stop ({result['stop_cause']})" if result["protective_stop"] else "timeout"
+    if result["protective_stop"]:
+        return f"stop ({result['stop_cause']})"
+    return "lost object (reset)" if result.get("reset_needed") else "timeout"
 
 
 def main() -> None:
@@ -27,7 +30,6 @@ def main() -> None:
         for controller in CONTROLLERS:
             path = folder / f"{task}_{controller}.json"
             if not path.exists():
-                print(f"| {task} | {controller} | not run | | |")
                 continue
             report = json.loads(path.read_text())
             results = report["results"]

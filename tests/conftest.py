@@ -1,3 +1,16 @@
 import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def plug_demos(tmp_path_factory):
+    """One recorded expert demonstration of plug insertion (seed 0) as a LeRobotDataset."""
+    from forcerft_drake.demos import collect_demos
+
+    out = tmp_path_factory.mktemp("demos") / "plug"
+    summary = collect_demos("plug_insertion", 1, out, first_seed=0)
+    assert summary.seeds_kept == [0] and summary.attempts == 1
+    return out

@@ -16,17 +16,12 @@ from forcerft_drake.prior.demo_data import (
     DemoChunks,
     open_demos,
 )
-from forcerft_drake.stations.sim_station import StationConfig
 from forcerft_drake.systems.chunk_schedule import HORIZON
 
 
-@pytest.fixture(scope="module")
-def demo_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demos") / "plug"
-    summary = collect_demos("plug_insertion", 1, out, first_seed=0,
-                            config=StationConfig(camera_width=64, camera_height=64))
-    assert summary.seeds_kept == [0] and summary.attempts == 1
-    return out
+@pytest.fixture
+def demo_dir(plug_demos):
+    return plug_demos
 
 
 def test_action_label_is_the_response_one_frame_later():
@@ -48,7 +43,7 @@ def test_round_trip_through_lerobot(demo_dir):
     item = dataset[5]
     assert item["action"].shape == (HORIZON, 7) and item["action_is_pad"].shape == (HORIZON,)
     assert item["observation.state"].shape == (7,) and item["observation.wrench"].shape == (6,)
-    assert item["observation.images.wrist"].shape == (3, 64, 64)
+    assert item["observation.images.wrist"].shape == (3, 128, 128)
     assert item["task"] == "insert the plug into the socket"
 
     chunks = DemoChunks(dataset)

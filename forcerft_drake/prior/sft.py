@@ -98,6 +98,7 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
     from forcerft_drake.prior.factory import load_policy, make_policy, make_prior_config
     from forcerft_drake.prior.processor_force_smolvla import prepare_batch
 
+    started = time.perf_counter()
     out = Path(out)
     if (out / FINAL_MARKER).exists():
         raise ForceRFTError(f"{out} already holds a trained prior")
@@ -165,7 +166,8 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
                "frames": demos.size, "final_loss_mean_last_500": float(np.mean(losses[-500:])),
                "update_time_median_s": float(np.median(step_times)) if step_times else None,
                "updates_this_run": len(step_times),
-               "wall_time_this_run_s": float(np.sum(step_times))}
+               "update_time_total_s": float(np.sum(step_times)),
+               "wall_time_s": time.perf_counter() - started}
     # Statistics first: the weights file is what marks the prior as complete.
     stats.save(out, {"use_force": config.use_force, "training": summary})
     save_policy(policy, out)

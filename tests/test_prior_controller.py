@@ -1,0 +1,89 @@
+"""The ForceRFT controller diagram on the simulated station (R5, R8-R12, R17): the prior
+sees both cameras and the filtered wrench, its chunks are re-anchored and executed; wrong
+checkpoints are refused before anything runs."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from forcerft_drake.actions import ActionNormalizer, relative
+from forcerft_drake.controller import ForceRFTController
+from forcerft_drake.episode import build_episode
+from forcerft_drake.errors import ForceRFTError
+from forcerft_drake.prior.demo_data import PriorStats
+from forcerft_drake.stations.sim_station import SimStation, StationConfig
+from forcerft_drake.systems.chunk_schedule import HORIZON
+from forcerft_drake.tasks import make_task
+
+NORMALIZER = ActionNormalizer(np.r_[np.zeros(6), 0.02], np.r_[[0.02] * 3, [0.1] * 3, 0.01])
+STATS = PriorStats(np.zeros(7), np.ones(7), np.zeros(6), np.ones(6), NORMALIZER,
+                   "insert the plug into the socket", "plug_insertion")
+
+
+class AimAt:
+    """A fake prior: every slot aims at one absolute TCP target, expressed relative to the
+    request state as the real prior's chunks are (R3, R5)."""
+
+    def __init__(self, target):
+        self.target = np.asarray(target, float)
+        self.stats = STATS
+        self.observations = []
+
+    def __call__(self, observation):
+        self.observations.append(observation)
+        delta = relative(self.target, observation["tcp_state"])
+        return np.tile(NORMALIZER.normalize(delta), (HORIZON, 1))
+
+
+def test_controller_executes_the_chunks_of_its_prior():
+    from pydrake.systems.framework import DiagramBuilder
+
+    task = make_task("plug_insertion")
+    init = task.sample_initial_state(2000)
+    target = np.r_[np.asarray(init.tcp_pose[:3]) + [0.02, -0.01, 0.03], init.tcp_pose[3:],
+                   init.gripper_command]
+    prior = AimAt(target)
+    builder = DiagramBuilder()
+    station = builder.AddSystem(SimStation(task, init, StationConfig()))
+    controller = builder.AddSystem(ForceRFTController(prior, init, 0.002))
+    for name in ("tcp_state", "wrench", "camera_ext", "camera_wrist", "command_status"):
+        builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
+    for name in ("tcp_target", "gripper_target"):
+        builder.Connect(controller.GetOutputPort(name), station.GetInputPort(name))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    station.set_initial_state(simulator.get_mutable_context())
+    simulator.AdvanceTo(1.5)
+    context = simulator.get_context()
+    s = station.GetOutputPort("tcp_state").Eval(station.GetMyContextFromRoot(context))
+    assert np.linalg.norm(s[:3] - target[:3]) < 0.004
+    first = prior.observations[0]
+    assert first["images"]["camera_ext"].shape == (128, 128, 3)
+    assert first["images"]["camera_wrist"].dtype == np.uint8
+    assert first["instruction"] == STATS.instruction
+    # A new chunk is requested once at most 7 of the 8 dispatches remain (R10).
+    assert len(prior.observations) >= 5
+    selection = controller.GetOutputPort("selection").Eval(
+        controller.GetMyContextFromRoot(context))
+    assert selection[0] == 1 and 0 <= selection[2] < HORIZON
+
+
+def _save_untrained(path, use_force):
+    from forcerft_drake.prior.factory import make_policy, make_prior_config, save_policy
+
+    save_policy(make_policy(make_prior_config(use_force=use_force)), path)
+    STATS.save(path)
+    return path
+
+
+def test_wrong_checkpoints_are_refused(tmp_path):
+    task = make_task("plug_insertion")
+    init = task.sample_initial_state(0)
+    sft = _save_untrained(tmp_path / "sft", use_force=False)
+    with pytest.raises(ForceRFTError, match="smolvla checkpoint, not a force_prior"):
+        build_episode(task, init, "force_prior", prior_path=sft)
+    with pytest.raises(ForceRFTError, match="prior checkpoint not found"):
+        build_episode(task, init, "smolvla_sft", prior_path=tmp_path / "missing")
+    with pytest.raises(ForceRFTError, match="trained on plug_insertion, not ring_on_peg"):
+        ring = make_task("ring_on_peg")
+        build_episode(ring, ring.sample_initial_state(0), "smolvla_sft", prior_path=sft)

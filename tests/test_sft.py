@@ -1,0 +1,72 @@
+"""SFT of the prior (R7): the learning-rate schedule, frozen statistics in the checkpoint,
+and resumable, atomically written checkpoints."""
+
+import json
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+import forcerft_drake.prior.sft as sft
+from forcerft_drake.errors import ForceRFTError
+from forcerft_drake.prior.demo_data import STATS_FILE, PriorStats
+from forcerft_drake.prior.sft import SFTConfig, learning_rate, train_prior
+
+
+def test_r7_learning_rate_schedule():
+    """500 linear warm-up updates to 1e-4, cosine decay to 2.5e-6 at update 10,000."""
+    c = SFTConfig()
+    assert learning_rate(0, c) == pytest.approx(1e-4 / 500)
+    assert learning_rate(499, c) == pytest.approx(1e-4)
+    assert learning_rate(500, c) == pytest.approx(1e-4)
+    assert learning_rate(10_000, c) == pytest.approx(2.5e-6)
+    mid = learning_rate(5250, c)
+    assert mid == pytest.approx(2.5e-6 + 0.5 * (1e-4 - 2.5e-6), rel=1e-6)
+    rates = [learning_rate(s, c) for s in range(500, 10_000, 250)]
+    assert all(a >= b for a, b in zip(rates, rates[1:], strict=False))
+
+
+def _weights(path):
+    return load_file(str(path / "model.safetensors"))
+
+
+def test_r7_interrupted_training_resumes_to_the_same_weights(plug_demos, tmp_path,
+                                                            monkeypatch):
+    torch.set_num_threads(1)
+    config = SFTConfig(use_force=True, steps=4, checkpoint_every=2, warmup_steps=2)
+    straight = train_prior(plug_demos, tmp_path / "straight", config, progress=False)
+    assert straight["updates_this_run"] == 4
+
+    calls = {"n": 0}
+    real = sft.DemoChunks.batch
+
+    def crash_on_fourth(self, indices, stats):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise KeyboardInterrupt  # killed during update 4, after the checkpoint at 2
+        return real(self, indices, stats)
+
+    monkeypatch.setattr(sft.DemoChunks, "batch", crash_on_fourth)
+    with pytest.raises(KeyboardInterrupt):
+        train_prior(plug_demos, tmp_path / "resumed", config, progress=False)
+    assert not (tmp_path / "resumed" / "model.safetensors").exists()
+    monkeypatch.setattr(sft.DemoChunks, "batch", real)
+    with pytest.raises(ForceRFTError, match="not empty"):
+        train_prior(plug_demos, tmp_path / "resumed", config, progress=False)
+    resumed = train_prior(plug_demos, tmp_path / "resumed", config, resume=True,
+                          progress=False)
+    assert resumed["updates_this_run"] == 2
+    a, b = _weights(tmp_path / "straight"), _weights(tmp_path / "resumed")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+    stats = PriorStats.load(tmp_path / "resumed")
+    saved = json.loads((tmp_path / "resumed" / STATS_FILE).read_text())
+    assert saved["use_force"] is True and stats.task == "plug_insertion"
+    assert stats.instruction == "insert the plug into the socket"
+    with pytest.raises(ForceRFTError, match="already holds a trained prior"):
+        train_prior(plug_demos, tmp_path / "resumed", config, resume=True, progress=False)
+
+
+def test_resume_needs_a_checkpoint(plug_demos, tmp_path):
+    with pytest.raises(ForceRFTError, match="nothing to resume"):
+        train_prior(plug_demos, tmp_path / "none", SFTConfig(steps=2), resume=True)
