@@ -128,3 +128,46 @@ def compose_proposal(b_n, residual, decision_state, gripper: float,
     action[POSE] = np.asarray(b_n, dtype=float) + np.asarray(residual, dtype=float)
     action[GRIPPER] = normalizer.normalize(np.r_[np.zeros(6), gripper])[GRIPPER]
     return from_model(action, decision_state, normalizer)
+
+
+# -- rotations (batched numpy; the safety checks run on whole replay batches) -----------------
+def rpy_to_matrix(rpy) -> np.ndarray:
+    """Rotation matrices R = Rz(yaw) Ry(pitch) Rx(roll) (Drake's RollPitchYaw convention)."""
+    rpy = np.asarray(rpy, dtype=float)
+    cr, sr = np.cos(rpy[..., 0]), np.sin(rpy[..., 0])
+    cp, sp = np.cos(rpy[..., 1]), np.sin(rpy[..., 1])
+    cy, sy = np.cos(rpy[..., 2]), np.sin(rpy[..., 2])
+    R = np.empty((*rpy.shape[:-1], 3, 3))
+    R[..., 0, 0] = cy * cp
+    R[..., 0, 1] = cy * sp * sr - sy * cr
+    R[..., 0, 2] = cy * sp * cr + sy * sr
+    R[..., 1, 0] = sy * cp
+    R[..., 1, 1] = sy * sp * sr + cy * cr
+    R[..., 1, 2] = sy * sp * cr - cy * sr
+    R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = -sp, cp * sr, cp * cr
+    return R
+
+
+def matrix_to_rpy(R) -> np.ndarray:
+    """Inverse of :func:`rpy_to_matrix` with pitch in [-pi/2, pi/2] and angles wrapped."""
+    R = np.asarray(R, dtype=float)
+    pitch = np.arcsin(np.clip(-R[..., 2, 0], -1.0, 1.0))
+    roll = np.arctan2(R[..., 2, 1], R[..., 2, 2])
+    yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    return wrap_angle(np.stack([roll, pitch, yaw], axis=-1))
+
+
+def axis_angle_matrix(axis, angle) -> np.ndarray:
+    """Rodrigues: rotation by ``angle`` about the unit ``axis`` (batched)."""
+    axis = np.asarray(axis, dtype=float)
+    angle = np.asarray(angle, dtype=float)[..., None, None]
+    K = np.zeros((*axis.shape[:-1], 3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -axis[..., 2], axis[..., 1], -axis[..., 0]
+    K = K - np.swapaxes(K, -1, -2)
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
+
+
+def rotation_angle(R) -> np.ndarray:
+    """Angle of rotation matrices in [0, pi]."""
+    trace = np.trace(np.asarray(R, dtype=float), axis1=-2, axis2=-1)
+    return np.arccos(np.clip((trace - 1) / 2, -1.0, 1.0))

@@ -1,10 +1,11 @@
-"""The ForceRFT controller: WrenchFilter -> MotionPrior -> ChunkScheduler -> ResidualActor,
-one subdiagram with the station's port contract on both sides (DESIGN.md).
+"""The ForceRFT controller: WrenchFilter -> MotionPrior -> ChunkScheduler -> ResidualActor
+-> SafetyFilter, one subdiagram with the station's port contract on both sides (DESIGN.md).
 
-Inputs ``tcp_state``, ``wrench`` (raw), ``camera_ext``, ``camera_wrist``, ``command_status``;
-outputs ``tcp_target``, ``gripper_target`` and, for records and tests, ``selection`` (valid,
-chunk id, slot), ``residual`` and ``filtered_wrench``. Without a residual network this runs
-the bare prior: SmolVLA-SFT or the force prior (R8).
+Inputs ``tcp_state``, ``wrench`` (raw), ``camera_ext``, ``camera_wrist``; outputs the
+accepted ``tcp_target`` and ``gripper_target`` and, for records and tests, ``selection``
+(valid, chunk id, slot), ``residual``, ``filter_status`` and ``filtered_wrench``. Without a
+residual network this runs the bare prior: SmolVLA-SFT or the force prior (R8), through the
+same controller processing (R4) as every other variant.
 """
 
 from __future__ import annotations
@@ -13,13 +14,13 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import AffineSystem, ConstantVectorSource
+from pydrake.systems.primitives import ConstantVectorSource
 
 from forcerft_drake.errors import ForceRFTError
-from forcerft_drake.stations.impedance import STATUS_REJECTED, STATUS_SIZE
 from forcerft_drake.systems.chunk_scheduler import ChunkScheduler
 from forcerft_drake.systems.motion_prior import MotionPrior
 from forcerft_drake.systems.residual_actor import ResidualActor
+from forcerft_drake.systems.safety_filter import SafetyFilter, SafetyLimits
 from forcerft_drake.systems.wrench_filter import WrenchFilter
 
 PRIOR_CONTROLLERS = ("force_prior", "smolvla_sft")
@@ -41,7 +42,8 @@ def resolve_prior(task: str, kind: str, path: str | Path | None) -> Path:
 
 class ForceRFTController(Diagram):
     def __init__(self, prior, init, time_step: float, latency: float = DEFAULT_LATENCY,
-                 network=None, input_mask: str = "full", image_size=(128, 128)):
+                 network=None, input_mask: str = "full", image_size=(128, 128),
+                 limits: SafetyLimits | None = None):
         super().__init__()
         builder = DiagramBuilder()
         stats = prior.stats
@@ -54,17 +56,12 @@ class ForceRFTController(Diagram):
             stats, np.r_[init.tcp_pose, init.gripper_command], network, input_mask))
         # No operator yet: nobody takes over (the HumanArbiter drives this port).
         takeover = builder.AddNamedSystem("no_takeover", ConstantVectorSource([0.0]))
-        # accepted = 1 - rejected flag of the station's command status (R4, R10).
-        d = np.zeros((1, STATUS_SIZE))
-        d[0, STATUS_REJECTED] = -1.0
-        acceptance = builder.AddNamedSystem("dispatch_acceptance", AffineSystem(
-            np.zeros((0, 0)), np.zeros((0, STATUS_SIZE)), np.zeros(0), np.zeros((1, 0)), d,
-            [1.0]))
+        safety = builder.AddNamedSystem("safety_filter", SafetyFilter(
+            np.r_[init.tcp_pose, init.gripper_command], limits or SafetyLimits()))
 
         builder.ExportInput(wrench.get_input_port(), "wrench")
         for name in ("camera_ext", "camera_wrist"):
             builder.ExportInput(motion.GetInputPort(name), name)
-        builder.ExportInput(acceptance.get_input_port(), "command_status")
         state_inputs = [motion.GetInputPort("tcp_state"), scheduler.GetInputPort("tcp_state"),
                         actor.GetInputPort("tcp_state")]
         builder.ExportInput(state_inputs[0], "tcp_state")
@@ -77,12 +74,15 @@ class ForceRFTController(Diagram):
         builder.Connect(motion.GetOutputPort("chunk"), scheduler.GetInputPort("chunk"))
         builder.Connect(takeover.get_output_port(), scheduler.GetInputPort("takeover"))
         builder.Connect(takeover.get_output_port(), actor.GetInputPort("takeover"))
-        builder.Connect(acceptance.get_output_port(),
+        builder.Connect(safety.GetOutputPort("accepted"),
                         scheduler.GetInputPort("dispatch_accepted"))
         for name in ("base_command", "base_gripper"):
             builder.Connect(scheduler.GetOutputPort(name), actor.GetInputPort(name))
-        for name in ("tcp_target", "gripper_target", "residual"):
-            builder.ExportOutput(actor.GetOutputPort(name), name)
+        for name in ("tcp_target", "gripper_target"):
+            builder.Connect(actor.GetOutputPort(name), safety.GetInputPort(f"proposed_{name}"))
+            builder.ExportOutput(safety.GetOutputPort(name), name)
+        builder.ExportOutput(actor.GetOutputPort("residual"), "residual")
+        builder.ExportOutput(safety.GetOutputPort("status"), "filter_status")
         builder.ExportOutput(scheduler.GetOutputPort("selection"), "selection")
         builder.ExportOutput(filtered, "filtered_wrench")
         builder.BuildInto(self)

@@ -91,7 +91,7 @@ def build_episode(task: Task, init: InitialState, controller_kind: str,
     if controller_kind in PRIOR_CONTROLLERS:
         controller = builder.AddSystem(make_prior_controller(
             task, init, controller_kind, config, prior_path, prior_latency))
-        for name in ("camera_ext", "camera_wrist", "command_status"):
+        for name in ("camera_ext", "camera_wrist"):
             builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
     else:
         controller = builder.AddSystem(task.make_controller(controller_kind, init))

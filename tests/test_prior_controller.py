@@ -46,7 +46,7 @@ def test_controller_executes_the_chunks_of_its_prior():
     builder = DiagramBuilder()
     station = builder.AddSystem(SimStation(task, init, StationConfig()))
     controller = builder.AddSystem(ForceRFTController(prior, init, 0.002))
-    for name in ("tcp_state", "wrench", "camera_ext", "camera_wrist", "command_status"):
+    for name in ("tcp_state", "wrench", "camera_ext", "camera_wrist"):
         builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
     for name in ("tcp_target", "gripper_target"):
         builder.Connect(controller.GetOutputPort(name), station.GetInputPort(name))

@@ -58,13 +58,20 @@ class WristForceTorqueSensor(LeafSystem):
         R = X_W_jc.rotation().matrix()
         # Joint force on the tool, moved to the TCP point.
         f_joint = R @ f_local
-        m_joint = R @ F_jc.rotational() + np.cross(X_W_jc.translation() - p_tcp, f_joint)
-        # Gravity on the tool bodies (the configured tool load).
-        f_grav = np.zeros(3)
-        m_grav = np.zeros(3)
+        m_joint = R @ F_jc.rotational() + _cross(X_W_jc.translation() - p_tcp, f_joint)
+        # Gravity on the tool bodies (the configured tool load): the moment of all tool
+        # weights is that of the total weight at the tool's centre of mass.
+        mass_moment = np.zeros(3)  # sum of m_i p_com_i
+        total_mass = 0.0
         for index, mass, com in self._tool:
-            p_com = poses[index] @ com
-            fg = mass * self._gravity
-            f_grav += fg
-            m_grav += np.cross(p_com - p_tcp, fg)
+            mass_moment += mass * (poses[index] @ com)
+            total_mass += mass
+        f_grav = total_mass * self._gravity
+        m_grav = _cross(mass_moment - total_mass * p_tcp, self._gravity)
         output.SetFromVector(np.concatenate([-f_joint - f_grav, -m_joint - m_grav]))
+
+
+def _cross(a, b) -> np.ndarray:
+    """3-vector cross product; np.cross costs ~40 us a call, this runs every plant step."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
