@@ -54,8 +54,10 @@ class ForceRFTController(Diagram):
         scheduler = builder.AddNamedSystem("chunk_scheduler", ChunkScheduler(stats.action))
         actor = builder.AddNamedSystem("residual_actor", ResidualActor(
             stats, np.r_[init.tcp_pose, init.gripper_command], network, input_mask))
-        # No operator yet: nobody takes over (the HumanArbiter drives this port).
+        # No operator yet: nobody takes over (the HumanArbiter drives these ports).
         takeover = builder.AddNamedSystem("no_takeover", ConstantVectorSource([0.0]))
+        arbiter = builder.AddNamedSystem("autonomous_only", ConstantVectorSource([0.0, 0.0]))
+        builder.ExportOutput(arbiter.get_output_port(), "arbiter")  # mode, segment id
         safety = builder.AddNamedSystem("safety_filter", SafetyFilter(
             np.r_[init.tcp_pose, init.gripper_command], limits or SafetyLimits()))
 
@@ -76,12 +78,13 @@ class ForceRFTController(Diagram):
         builder.Connect(takeover.get_output_port(), actor.GetInputPort("takeover"))
         builder.Connect(safety.GetOutputPort("accepted"),
                         scheduler.GetInputPort("dispatch_accepted"))
-        for name in ("base_command", "base_gripper"):
+        for name in ("base_command", "base_gripper", "selection"):
             builder.Connect(scheduler.GetOutputPort(name), actor.GetInputPort(name))
         for name in ("tcp_target", "gripper_target"):
             builder.Connect(actor.GetOutputPort(name), safety.GetInputPort(f"proposed_{name}"))
             builder.ExportOutput(safety.GetOutputPort(name), name)
         builder.ExportOutput(actor.GetOutputPort("residual"), "residual")
+        builder.ExportOutput(actor.GetOutputPort("decision"), "decision")
         builder.ExportOutput(safety.GetOutputPort("status"), "filter_status")
         builder.ExportOutput(scheduler.GetOutputPort("selection"), "selection")
         builder.ExportOutput(filtered, "filtered_wrench")

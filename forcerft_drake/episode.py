@@ -78,9 +78,24 @@ def make_prior_controller(task: Task, init: InitialState, kind: str, config: Sta
     return controller
 
 
+def add_recorder(builder, station, controller, path, metadata: dict, config: StationConfig):
+    """An EpisodeRecorder on the ForceRFT controller's decisions (MCAP at ``path``)."""
+    from forcerft_drake.systems.episode_recorder import EpisodeRecorder
+
+    recorder = builder.AddNamedSystem("episode_recorder", EpisodeRecorder(
+        path, metadata, image_size=(config.camera_width, config.camera_height)))
+    for source, sink in (("decision", "decision"), ("tcp_target", "accepted_tcp_target"),
+                         ("gripper_target", "accepted_gripper_target"),
+                         ("filter_status", "filter_status"), ("arbiter", "arbiter")):
+        builder.Connect(controller.GetOutputPort(source), recorder.GetInputPort(sink))
+    for name in ("camera_ext", "camera_wrist"):
+        builder.Connect(station.GetOutputPort(name), recorder.GetInputPort(name))
+    return recorder
+
+
 def build_episode(task: Task, init: InitialState, controller_kind: str,
                   config: StationConfig | None = None, meshcat=None, add_systems=None,
-                  prior_path=None, prior_latency: float | None = None):
+                  prior_path=None, prior_latency: float | None = None, record_path=None):
     """Station + controller; ``add_systems(builder, station, controller)`` may add taps
     (recorders) before the diagram is built."""
     from forcerft_drake.controller import PRIOR_CONTROLLERS
@@ -101,6 +116,13 @@ def build_episode(task: Task, init: InitialState, controller_kind: str,
     for name in ("tcp_target", "gripper_target"):
         builder.Connect(controller.GetOutputPort(name), station.GetInputPort(name))
     task.connect_controller(builder, station, controller)
+    if record_path is not None:
+        if controller_kind not in PRIOR_CONTROLLERS:
+            raise ForceRFTError("episode records need a ForceRFT controller (a prior)")
+        controller.recorder = add_recorder(
+            builder, station, controller, record_path,
+            {"task": task.name, "controller": controller_kind, "seed": init.seed,
+             "initial_state": init.to_dict()}, config)
     if add_systems is not None:
         add_systems(builder, station, controller)
     diagram = builder.Build()
@@ -111,11 +133,14 @@ def build_episode(task: Task, init: InitialState, controller_kind: str,
 def run_episode(task: Task, seed: int, controller_kind: str = "expert",
                 config: StationConfig | None = None, meshcat=None,
                 progress=None, add_systems=None, prior_path=None,
-                prior_latency: float | None = None) -> tuple[EpisodeResult, object]:
-    """Simulate one episode; returns the result and the built diagram."""
+                prior_latency: float | None = None,
+                record_path=None) -> tuple[EpisodeResult, object]:
+    """Simulate one episode; returns the result and the built diagram. With ``record_path``
+    the ForceRFT controller's decisions go to an MCAP episode record."""
     init = task.sample_initial_state(seed)
     diagram, station, controller = build_episode(task, init, controller_kind, config, meshcat,
-                                                 add_systems, prior_path, prior_latency)
+                                                 add_systems, prior_path, prior_latency,
+                                                 record_path)
     if hasattr(controller, "prior"):
         controller.prior.reset(seed)
     simulator = Simulator(diagram)
@@ -157,6 +182,14 @@ def run_episode(task: Task, seed: int, controller_kind: str = "expert",
         station.visualizer.StopRecording()
         station.visualizer.PublishRecording()
     status = status_port.Eval(station_context)
+    if getattr(controller, "recorder", None) is not None:
+        terminal = ("success" if success else "protective_stop" if stopped
+                    else "reset" if lost else "timeout")
+        # The operator's annotation is the task's privileged success predicate (R20); no
+        # frozen reward detector is configured yet.
+        controller.recorder.finish(float(context.get_time()), {
+            "detector_success": None, "operator_success": bool(success),
+            "terminal": terminal, "details": task.task_state(station, context)})
     result = EpisodeResult(
         task=task.name, controller=controller_kind, seed=seed, success=success,
         duration=float(context.get_time()), protective_stop=stopped,

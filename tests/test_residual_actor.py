@@ -15,6 +15,7 @@ from forcerft_drake.systems.residual_actor import (
     DT_REF,
     INPUT_MASKS,
     ResidualActor,
+    split_decision,
     wrench_increment,
 )
 from forcerft_drake.systems.wrench_filter import WrenchFilter, smoothing_factor
@@ -56,7 +57,7 @@ def _actor_diagram(network=None, base=(0.0,) * 6, gripper=0.03, takeover=0.0,
     actor = builder.AddSystem(ResidualActor(STATS, np.r_[STATE[:6], 0.02], network,
                                             input_mask))
     sources = {"tcp_state": STATE, "base_command": base, "base_gripper": [gripper],
-               "takeover": [takeover]}
+               "takeover": [takeover], "selection": [1.0, 3.0, 4.0]}
     for name, value in sources.items():
         builder.Connect(builder.AddSystem(ConstantVectorSource(value)).get_output_port(),
                         actor.GetInputPort(name))
@@ -71,7 +72,8 @@ def _outputs(diagram, actor, t):
     simulator.AdvanceTo(t)
     context = actor.GetMyContextFromRoot(simulator.get_context())
     return {name: np.array(actor.GetOutputPort(name).Eval(context))
-            for name in ("tcp_target", "gripper_target", "residual", "wrench_increment")}
+            for name in ("tcp_target", "gripper_target", "residual", "wrench_increment",
+                         "decision")}
 
 
 def test_zero_initialized_actor_executes_the_prior():
@@ -85,6 +87,11 @@ def test_zero_initialized_actor_executes_the_prior():
     assert np.array_equal(plain["tcp_target"], with_net["tcp_target"])
     assert with_net["gripper_target"][0] == pytest.approx(0.03)  # follows the base (R17)
     assert np.any(with_net["wrench_increment"] != 0)
+    record = split_decision(with_net["decision"])
+    assert record["count"][0] == 4 and record["t"][0] == pytest.approx(0.3)  # 0, .1, .2, .3
+    assert np.array_equal(record["b"], base) and np.array_equal(record["s"], STATE)
+    assert np.array_equal(record["command"][:6], with_net["tcp_target"])
+    assert np.array_equal(record["selection"], [1, 3, 4])
 
 
 def test_residual_is_bounded_and_applied_in_normalized_coordinates():

@@ -34,10 +34,25 @@ INPUT_MASKS = {
     "no_wrist": np.r_[np.ones(7), np.zeros(12), np.ones(6)],
 }
 
-# Discrete state layout.
+# Discrete state layout: the command, the segment's previous decision (R14) and the record
+# of the latest decision (what the EpisodeRecorder logs and the learner learns from).
 CMD, PREV_W, PREV_T, HAS_PREV, RES, DW = (slice(0, 7), slice(7, 13), 13, 14, slice(15, 21),
                                           slice(21, 27))
-STATE_SIZE = 27
+COUNT, S, B, BG, SEL = 27, slice(28, 35), slice(35, 41), 41, slice(42, 45)
+STATE_SIZE = 45
+# The ``decision`` output: count, t_n, s_n, w_n, dw_n, b_n, b_g, residual, command, selection.
+DECISION_FIELDS = {"count": 1, "t": 1, "s": 7, "w": 6, "dw": 6, "b": 6, "b_g": 1,
+                   "residual": 6, "command": 7, "selection": 3}
+DECISION_SIZE = sum(DECISION_FIELDS.values())
+
+
+def split_decision(vector) -> dict[str, np.ndarray]:
+    """The named fields of a ``decision`` output vector."""
+    out, start = {}, 0
+    for name, size in DECISION_FIELDS.items():
+        out[name] = np.asarray(vector[start:start + size])
+        start += size
+    return out
 
 
 def wrench_increment(w, t, previous_w, previous_t, has_previous: bool) -> np.ndarray:
@@ -49,8 +64,10 @@ def wrench_increment(w, t, previous_w, previous_t, has_previous: bool) -> np.nda
 
 class ResidualActor(LeafSystem):
     """Inputs ``tcp_state`` (7), ``wrench`` (6, filtered), ``base_command`` (6, b_n),
-    ``base_gripper`` (1), ``takeover`` (1). Outputs ``tcp_target`` (6), ``gripper_target``
-    (1), ``residual`` (6: the proposal delta_prop, R18) and ``wrench_increment`` (6)."""
+    ``base_gripper`` (1), ``takeover`` (1), ``selection`` (3: valid, chunk id, slot).
+    Outputs ``tcp_target`` (6), ``gripper_target`` (1), ``residual`` (6: the proposal
+    delta_prop, R18), ``wrench_increment`` (6) and ``decision`` (the latest decision's
+    record, see DECISION_FIELDS)."""
 
     def __init__(self, stats, initial_command, network: ResidualPolicyNet | None = None,
                  input_mask: str = "full",
@@ -68,6 +85,7 @@ class ResidualActor(LeafSystem):
         self._base = self.DeclareVectorInputPort("base_command", 6)
         self._base_gripper = self.DeclareVectorInputPort("base_gripper", 1)
         self._takeover = self.DeclareVectorInputPort("takeover", 1)
+        self._selection = self.DeclareVectorInputPort("selection", 3)
         initial = np.zeros(STATE_SIZE)
         initial[CMD] = np.asarray(initial_command, dtype=float)
         self._state = self.DeclareDiscreteState(initial)
@@ -78,7 +96,14 @@ class ResidualActor(LeafSystem):
             self.DeclareVectorOutputPort(
                 name, size, lambda context, output, part=part: output.SetFromVector(
                     context.get_discrete_state(self._state).value()[part]), ticket)
+        self.DeclareVectorOutputPort("decision", DECISION_SIZE, self._calc_decision, ticket)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._decide)
+
+    def _calc_decision(self, context, output):
+        x = context.get_discrete_state(self._state).value()
+        output.SetFromVector(np.concatenate([
+            [x[COUNT], x[PREV_T]], x[S], x[PREV_W], x[DW], x[B], [x[BG]], x[RES], x[CMD],
+            x[SEL]]))
 
     # -- weights ----------------------------------------------------------------------------
     def set_actor_weights(self, state_dict: dict) -> None:
@@ -125,4 +150,6 @@ class ResidualActor(LeafSystem):
         x[CMD] = compose_proposal(b, residual, s, gripper, self._normalizer)
         x[PREV_W], x[PREV_T], x[HAS_PREV] = w, t, 1.0
         x[RES], x[DW] = residual, dw
+        x[COUNT] += 1
+        x[S], x[B], x[BG], x[SEL] = s, b, gripper, self._selection.Eval(context)
         discrete_state.get_mutable_vector(self._state).SetFromVector(x)

@@ -1,0 +1,160 @@
+"""Episode records in MCAP: the schemas the EpisodeRecorder writes and the reader that turns a
+file back into the decision records the learner uses (R18, R20, R21).
+
+Topics (JSON message encoding, so the files open in Foxglove and rerun):
+
+- ``/decision`` (``forcerft.Decision``): one message per decision - selection and feedback
+  times, segment id, mode, s, w, dw, b_n, base gripper, the proposed residual (R18), the
+  proposed and the accepted command with the filter outcome and flags, chunk id and slot.
+- ``/tcp_pose`` (``foxglove.PoseInFrame``): the measured TCP pose at each decision.
+- ``/camera_ext``, ``/camera_wrist`` (``foxglove.CompressedImage``, JPEG): downsampled frames.
+- ``/segment`` (``forcerft.Segment``): each segment boundary with its cause.
+- ``/outcome`` (``forcerft.Outcome``): the reward detector's and the operator's outcomes.
+
+An episode file is written as ``<name>.mcap.part`` and renamed to ``<name>.mcap`` only when it
+was finished cleanly, so an interrupted episode never looks complete.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+DECISION_SCHEMA = {
+    "type": "object", "title": "forcerft.Decision",
+    "properties": {
+        "index": {"type": "integer"}, "t_selection": {"type": "number"},
+        "t_feedback": {"type": "number"}, "segment": {"type": "integer"},
+        "mode": {"type": "string", "enum": ["autonomous", "human"]},
+        "s": {"type": "array", "items": {"type": "number"}},
+        "w": {"type": "array", "items": {"type": "number"}},
+        "dw": {"type": "array", "items": {"type": "number"}},
+        "b": {"type": "array", "items": {"type": "number"}},
+        "b_g": {"type": "number"},
+        "residual": {"type": "array", "items": {"type": "number"}},
+        "proposed": {"type": "array", "items": {"type": "number"}},
+        "accepted": {"type": "array", "items": {"type": "number"}},
+        "filter_outcome": {"type": "integer"}, "filter_flags": {"type": "integer"},
+        "chunk_id": {"type": "integer"}, "slot": {"type": "integer"},
+    },
+}
+SEGMENT_SCHEMA = {
+    "type": "object", "title": "forcerft.Segment",
+    "properties": {"t": {"type": "number"}, "ended": {"type": "integer"},
+                   "started": {"type": "integer"}, "cause": {"type": "string"},
+                   "last_decision": {"type": "integer"}},
+}
+OUTCOME_SCHEMA = {
+    "type": "object", "title": "forcerft.Outcome",
+    # detector_success is null while no frozen reward detector is configured.
+    "properties": {"t": {"type": "number"},
+                   "detector_success": {"type": ["boolean", "null"]},
+                   "operator_success": {"type": "boolean"}, "terminal": {"type": "string"},
+                   "details": {"type": "object"}},
+}
+# The Foxglove schemas (foxglove/schemas, JSON flavour), reduced to the fields written here.
+POSE_IN_FRAME_SCHEMA = {
+    "type": "object", "title": "foxglove.PoseInFrame",
+    "properties": {
+        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"},
+                                                       "nsec": {"type": "integer"}}},
+        "frame_id": {"type": "string"},
+        "pose": {"type": "object", "properties": {
+            "position": {"type": "object", "properties": {
+                k: {"type": "number"} for k in "xyz"}},
+            "orientation": {"type": "object", "properties": {
+                k: {"type": "number"} for k in "xyzw"}}}},
+    },
+}
+COMPRESSED_IMAGE_SCHEMA = {
+    "type": "object", "title": "foxglove.CompressedImage",
+    "properties": {
+        "timestamp": POSE_IN_FRAME_SCHEMA["properties"]["timestamp"],
+        "frame_id": {"type": "string"},
+        "data": {"type": "string", "contentEncoding": "base64"},
+        "format": {"type": "string"},
+    },
+}
+TOPICS = {
+    "/decision": ("forcerft.Decision", DECISION_SCHEMA),
+    "/tcp_pose": ("foxglove.PoseInFrame", POSE_IN_FRAME_SCHEMA),
+    "/camera_ext": ("foxglove.CompressedImage", COMPRESSED_IMAGE_SCHEMA),
+    "/camera_wrist": ("foxglove.CompressedImage", COMPRESSED_IMAGE_SCHEMA),
+    "/segment": ("forcerft.Segment", SEGMENT_SCHEMA),
+    "/outcome": ("forcerft.Outcome", OUTCOME_SCHEMA),
+}
+PROFILE = "forcerft"
+PART_SUFFIX = ".part"
+
+
+@dataclass
+class EpisodeRecord:
+    path: Path
+    decisions: list[dict] = field(default_factory=list)
+    segments: list[dict] = field(default_factory=list)
+    outcome: dict | None = None
+    metadata: dict = field(default_factory=dict)
+    images: dict[str, int] = field(default_factory=dict)  # topic -> frames
+
+
+class RecordError(Exception):
+    """A file that is not a complete episode record: ``path`` and byte ``offset``."""
+
+    def __init__(self, path: Path, offset: int, reason: str):
+        super().__init__(f"{path}: offset {offset}: {reason}")
+        self.path, self.offset, self.reason = path, offset, reason
+
+
+def read_episode(path: str | Path) -> EpisodeRecord:
+    """Every record of one finished episode file, CRCs checked; RecordError otherwise."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Footer, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+
+    path = Path(path)
+    record = EpisodeRecord(path)
+    channels: dict[int, str] = {}
+    footer = False
+    with open(path, "rb") as stream:
+        reader = StreamReader(stream, validate_crcs=True)
+        try:
+            for item in reader.records:
+                if isinstance(item, Schema):
+                    continue
+                if isinstance(item, Channel):
+                    channels[item.id] = item.topic
+                elif isinstance(item, Metadata):
+                    record.metadata[item.name] = dict(item.metadata)
+                elif isinstance(item, Message):
+                    topic = channels.get(item.channel_id)
+                    if topic in ("/camera_ext", "/camera_wrist"):
+                        record.images[topic] = record.images.get(topic, 0) + 1
+                        continue
+                    data = json.loads(item.data)
+                    if topic == "/decision":
+                        record.decisions.append(data)
+                    elif topic == "/segment":
+                        record.segments.append(data)
+                    elif topic == "/outcome":
+                        record.outcome = data
+                elif isinstance(item, Footer):
+                    footer = True
+        except (McapError, ValueError, EOFError, OSError) as error:
+            raise RecordError(path, stream.tell(), f"{type(error).__name__}: {error}") from None
+        if not footer:
+            raise RecordError(path, stream.tell(), "truncated (no footer)")
+    if record.outcome is None:
+        raise RecordError(path, path.stat().st_size, "no outcome (episode not finished)")
+    return record
+
+
+def read_episodes(paths) -> tuple[list[EpisodeRecord], list[str]]:
+    """Read many files; a damaged one is reported (file and offset) and skipped."""
+    records, problems = [], []
+    for path in sorted(Path(p) for p in paths):
+        try:
+            records.append(read_episode(path))
+        except RecordError as error:
+            problems.append(str(error))
+    return records, problems
