@@ -17,6 +17,7 @@ DESCRIPTION = """ForceRFT on Drake: simulated FR3 station, contact tasks and con
 
 commands:
   run       run one episode of a scenario and write summary.json, replay.html, diagram.svg
+            (and episode.mcap, the decision record, for the prior controllers)
   draw      render a scenario's diagram graph to SVG or PNG
   evaluate  run many seeded episodes of a scenario and count successes (R29)
   collect-demos  record scripted-expert demonstrations as a LeRobotDataset v3
@@ -32,6 +33,16 @@ def _scenario_and_task(path: str):
     return scenario, make_task(scenario.task)
 
 
+def _check_prior(task, controller: str, scenario) -> None:
+    """Load and check a prior controller's checkpoint before anything is written."""
+    from forcerft_drake.controller import PRIOR_CONTROLLERS
+
+    if controller in PRIOR_CONTROLLERS:
+        from forcerft_drake.episode import load_checked_prior
+
+        load_checked_prior(task, controller, scenario.station, scenario.prior)
+
+
 def cmd_run(args) -> int:
     from forcerft_drake.episode import run_episode
     from forcerft_drake.outputs import fresh_directory, write_atomic
@@ -40,6 +51,7 @@ def cmd_run(args) -> int:
     scenario, task = _scenario_and_task(args.scenario)
     seed = scenario.seed if args.seed is None else args.seed
     controller = args.controller or scenario.controller
+    _check_prior(task, controller, scenario)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}_seed{seed}_{stamp}"
     out = fresh_directory(out)
@@ -57,9 +69,14 @@ def cmd_run(args) -> int:
         def progress(t):
             bar.update(t - bar.n)
 
+        from forcerft_drake.controller import PRIOR_CONTROLLERS
+
+        record = (out / "episode.mcap" if controller in PRIOR_CONTROLLERS
+                  and not args.no_record else None)
         result, diagram = run_episode(task, seed, controller, scenario.station, meshcat,
                                       progress, prior_path=scenario.prior,
-                                      prior_latency=scenario.prior_latency)
+                                      prior_latency=scenario.prior_latency,
+                                      record_path=record)
     summary = result.to_dict()
     summary["scenario"] = scenario.name
     summary["instruction"] = task.instruction
@@ -101,6 +118,7 @@ def cmd_evaluate(args) -> int:
 
     scenario, task = _scenario_and_task(args.scenario)
     controller = args.controller or scenario.controller
+    _check_prior(task, controller, scenario)
     if args.episodes < 1:
         raise ForceRFTError("--episodes must be at least 1")
     out = fresh_file(Path(args.out))
@@ -174,6 +192,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--controller", choices=CONTROLLER_CHOICES,
                      help="override the scenario's controller")
     run.add_argument("--no-replay", action="store_true", help="skip the Meshcat replay")
+    run.add_argument("--no-record", action="store_true",
+                     help="skip the MCAP episode record (written for prior controllers)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=cmd_run)
 

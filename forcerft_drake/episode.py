@@ -53,10 +53,10 @@ class EpisodeResult:
         return data
 
 
-def make_prior_controller(task: Task, init: InitialState, kind: str, config: StationConfig,
-                          prior_path=None, latency: float | None = None):
-    """The ForceRFT controller diagram running a trained prior (R8)."""
-    from forcerft_drake.controller import DEFAULT_LATENCY, ForceRFTController, resolve_prior
+def load_checked_prior(task: Task, kind: str, config: StationConfig, prior_path=None):
+    """The prior checkpoint of a ``kind`` controller, checked against the task and station
+    (ForceRFTError otherwise; the loaded prior is cached per process)."""
+    from forcerft_drake.controller import resolve_prior
     from forcerft_drake.prior.runtime import load_prior
 
     if not config.cameras:
@@ -71,6 +71,15 @@ def make_prior_controller(task: Task, init: InitialState, kind: str, config: Sta
                             f"renders {(config.camera_height, config.camera_width)}")
     if prior.stats.task != task.name:
         raise ForceRFTError(f"{checkpoint} was trained on {prior.stats.task}, not {task.name}")
+    return prior
+
+
+def make_prior_controller(task: Task, init: InitialState, kind: str, config: StationConfig,
+                          prior_path=None, latency: float | None = None):
+    """The ForceRFT controller diagram running a trained prior (R8)."""
+    from forcerft_drake.controller import DEFAULT_LATENCY, ForceRFTController
+
+    prior = load_checked_prior(task, kind, config, prior_path)
     controller = ForceRFTController(
         prior, init, config.time_step, DEFAULT_LATENCY if latency is None else latency,
         image_size=(config.camera_width, config.camera_height))
