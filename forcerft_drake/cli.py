@@ -98,13 +98,15 @@ def cmd_draw(args) -> int:
     from forcerft_drake.render import render_graphviz
 
     scenario, task = _scenario_and_task(args.scenario)
+    controller = args.controller or scenario.controller
+    _check_prior(task, controller, scenario)
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}_diagram.svg"
     fmt = out.suffix.lstrip(".").lower()
     if fmt not in ("svg", "png"):
         raise ForceRFTError(f"unsupported diagram format {out.suffix!r} (use .svg or .png)")
     out = fresh_file(out)
     init = task.sample_initial_state(scenario.seed)
-    diagram, _, _ = build_episode(task, init, scenario.controller, scenario.station,
+    diagram, _, _ = build_episode(task, init, controller, scenario.station,
                                   prior_path=scenario.prior,
                                   prior_latency=scenario.prior_latency)
     write_atomic(out, render_graphviz(diagram.GetGraphvizString(args.depth), fmt))
@@ -202,6 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
     draw.add_argument("scenario", help="scenario YAML file")
     draw.add_argument("--out", help="output .svg or .png, must not exist "
                       "(default: runs/<scenario>_diagram.svg)")
+    draw.add_argument("--controller", choices=CONTROLLER_CHOICES,
+                      help="override the scenario's controller")
     draw.add_argument("--depth", type=int, default=1,
                       help="subdiagram depth to expand (default 1)")
     draw.set_defaults(func=cmd_draw)

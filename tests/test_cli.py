@@ -75,16 +75,17 @@ def test_help_everywhere():
 
 
 def test_draw_renders_svg_and_png(tmp_path):
-    assert main(["draw", PLUG, "--out", str(tmp_path / "d.svg")]) == 0
+    assert main(["draw", PLUG, "--controller", "expert", "--out", str(tmp_path / "d.svg")]) == 0
     svg = (tmp_path / "d.svg").read_text()
     assert "<svg" in svg and "sim_station" in svg and "expert_controller" in svg
-    assert main(["draw", PLUG, "--out", str(tmp_path / "d.png")]) == 0
+    assert main(["draw", PLUG, "--controller", "expert", "--out", str(tmp_path / "d.png")]) == 0
     assert (tmp_path / "d.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_run_writes_summary_replay_and_diagram(tmp_path):
     out = tmp_path / "episode"
-    assert main(["run", PLUG, "--seed", "1", "--out", str(out), "--quiet"]) == 0
+    assert main(["run", PLUG, "--controller", "expert", "--seed", "1", "--out", str(out),
+                 "--quiet"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["success"] is True and summary["protective_stop"] is False
     assert 0 < summary["duration"] < 60

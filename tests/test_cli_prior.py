@@ -81,3 +81,10 @@ def test_train_prior_never_overwrites(untrained, plug_demos, capsys):
                               str(untrained / "force")])
     assert "already holds a trained prior" in err
     assert (untrained / "force" / "model.safetensors").read_bytes() == weights
+
+
+def test_controller_choices_are_the_scenario_controllers():
+    from forcerft_drake.cli import CONTROLLER_CHOICES
+    from forcerft_drake.scenario import ALL_CONTROLLERS
+
+    assert CONTROLLER_CHOICES == list(ALL_CONTROLLERS)
