@@ -1,0 +1,1 @@
+"""Device drivers for the real station (imported lazily: none is needed in simulation)."""

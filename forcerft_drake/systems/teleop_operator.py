@@ -1,0 +1,65 @@
+"""TeleopOperator: a human with a SpaceMouse (or the keyboard fallback) as an operator
+source for the HumanArbiter (R11, R24).
+
+At each 10 Hz tick it reads the newest device report. Button 0 toggles takeover on its
+rising edge, and button 1 toggles the gripper between open and closed. While in control,
+the axes (deadzone applied) move the target:
+- translations at up to ``max_speed`` in the base frame;
+- rotations at up to ``max_angular_speed``, applied in the base frame.
+
+A takeover starts from the measured TCP pose and gripper opening, so taking control never
+makes the robot jump.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from forcerft_drake.actions import axis_angle_matrix, matrix_to_rpy, rpy_to_matrix
+from forcerft_drake.systems.operator_base import Operator
+
+GRIPPER_OPEN, GRIPPER_CLOSED = 0.085, 0.0  # m
+
+
+def apply_axes(target, axes, period: float, max_speed: float, max_angular_speed: float,
+               deadzone: float) -> np.ndarray:
+    """The target moved by one period of device deflection ``axes`` (6, in [-1, 1])."""
+    axes = np.clip(np.asarray(axes, dtype=float), -1.0, 1.0)
+    axes = np.where(np.abs(axes) < deadzone, 0.0, axes)
+    out = np.array(target, dtype=float, copy=True)
+    out[:3] += axes[:3] * max_speed * period
+    rotation = axes[3:] * max_angular_speed * period
+    angle = np.linalg.norm(rotation)
+    if angle > 0:
+        R = axis_angle_matrix(rotation / angle, angle) @ rpy_to_matrix(out[3:6])
+        out[3:6] = matrix_to_rpy(R)
+    return out
+
+
+class TeleopOperator(Operator):
+    def __init__(self, initial_command, device: Callable, max_speed: float = 0.05,
+                 max_angular_speed: float = 0.5, deadzone: float = 0.05):
+        super().__init__(initial_command)
+        self._device = device
+        self._max_speed, self._max_angular_speed = max_speed, max_angular_speed
+        self._deadzone = deadzone
+        # Edge detection of the buttons needs the previous report; device input is outside
+        # the simulation state by nature (it cannot be replayed from a context).
+        self._buttons = (0, 0)
+
+    def decide(self, context, t, s, w, in_control, target):
+        axes, buttons = self._device()
+        buttons = tuple(buttons) + (0,) * max(0, 2 - len(buttons))
+        pressed = [b and not p for b, p in zip(buttons[:2], self._buttons, strict=True)]
+        self._buttons = buttons[:2]
+        control = in_control != bool(pressed[0])
+        if control and not in_control:
+            target = np.asarray(s, dtype=float).copy()  # take over where the robot is
+        if not control:
+            return False, target
+        if pressed[1]:
+            target[6] = GRIPPER_CLOSED if target[6] > GRIPPER_OPEN / 2 else GRIPPER_OPEN
+        return True, apply_axes(target, axes, self.period, self._max_speed,
+                                self._max_angular_speed, self._deadzone)
