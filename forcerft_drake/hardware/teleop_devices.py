@@ -8,6 +8,7 @@ button states. Each source is a callable returning the newest report.
 from __future__ import annotations
 
 import json
+import os
 import select
 import sys
 from collections.abc import Iterable
@@ -76,12 +77,15 @@ class Keyboard:
             self._saved = None
 
     def __call__(self) -> Report:
+        # Raw reads on the descriptor: a buffered read(1) would leave the rest of the keys
+        # in Python's buffer, where select no longer sees them.
+        fd = self._stream.fileno()
         pressed = ""
-        while select.select([self._stream], [], [], 0)[0]:
-            char = self._stream.read(1)
-            if not char:
+        while select.select([fd], [], [], 0)[0]:
+            chunk = os.read(fd, 4096)
+            if not chunk:
                 break
-            pressed += char
+            pressed += chunk.decode(errors="ignore")
         return keys_to_report(pressed)
 
 
