@@ -66,6 +66,9 @@ class SafetyLimits:
     reject_rotation: float = 1.0  # rad
 
 
+DEFAULT_LIMITS = SafetyLimits()
+
+
 def _unit(v):
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     return np.divide(v, n, out=np.zeros_like(v), where=n > 1e-12)

@@ -1,0 +1,207 @@
+"""The learner (R19, R22-R27), written to be read top to bottom like CleanRL's TD3:
+twin critics, target networks, the per-batch TD filter, the critic and actor losses, and
+the update schedule. Only the residual actor and the critics train (R26).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from forcerft_drake.actions import compose_proposal
+from forcerft_drake.rl.networks import ACTOR_INPUT_DIM, ResidualPolicyNet, mlp
+from forcerft_drake.systems.safety_filter import DEFAULT_LIMITS, SafetyLimits, passes
+
+GAMMA = 0.99  # R23
+RHO = 0.005  # target mixing (R26)
+LAMBDA_Q, LAMBDA_H, LAMBDA_R = 0.1, 1.0, 0.1  # R25
+ACTOR_LR, CRITIC_LR = 3e-5, 3e-4  # R26
+BATCH_TD, BATCH_ACTOR_Q, BATCH_HUMAN = 128, 64, 32  # R26
+MIN_TD, MIN_EPISODES, WARMUP_UPDATES, TD_PER_CYCLE = 1000, 3, 256, 8  # R27
+CRITIC_UPDATES_PER_CYCLE = 2
+
+
+class Critic(nn.Module):
+    """Q(xi, delta), xi = [z, b_g] (R19): 2 x 256 SiLU, zero initial weights on the residual
+    input so that at first the value does not depend on the proposal."""
+
+    def __init__(self, context_dim: int = ACTOR_INPUT_DIM + 1, residual_dim: int = 6):
+        super().__init__()
+        self.context_dim = context_dim
+        self.body = mlp(context_dim + residual_dim, 1)
+        with torch.no_grad():
+            self.body[0].weight[:, context_dim:] = 0.0
+
+    def forward(self, xi: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+        return self.body(torch.cat([xi, delta], dim=-1)).squeeze(-1)
+
+
+def soft_update(target: nn.Module, source: nn.Module, rho: float = RHO) -> None:
+    with torch.no_grad():
+        for t, s in zip(target.parameters(), source.parameters(), strict=True):
+            t.mul_(1 - rho).add_(rho * s)
+
+
+@dataclass
+class Batch:
+    """An autonomous minibatch as tensors (and the numpy fields the checks need)."""
+
+    xi: torch.Tensor
+    delta: torch.Tensor
+    reward: torch.Tensor
+    beta: torch.Tensor
+    next_xi: torch.Tensor
+    next_z: torch.Tensor
+    next_s: np.ndarray
+    next_b: np.ndarray
+    next_gripper: np.ndarray
+    accepted: np.ndarray
+
+
+def td_filter(batch: Batch, target_actor: ResidualPolicyNet, normalizer,
+              limits: SafetyLimits) -> np.ndarray:
+    """B_TD (R22): boundary records, plus non-boundary records whose target-policy command
+    composed at the verified successor passes the recorded checks against the command
+    accepted at n. Changes neither beta nor eligibility: it only selects rows."""
+    keep = batch.beta.numpy() == 0
+    rows = np.flatnonzero(~keep)
+    if len(rows):
+        with torch.no_grad():
+            residual = target_actor(batch.next_z[rows]).double().numpy()
+        command = np.stack([compose_proposal(batch.next_b[i], residual[k], batch.next_s[i],
+                                             batch.next_gripper[i], normalizer)
+                            for k, i in enumerate(rows)])
+        keep[rows] = passes(command[:, :6], command[:, 6], batch.accepted[rows], limits)
+    return keep
+
+
+def td_target(batch: Batch, target_actor, target_critics, gamma: float = GAMMA):
+    """y = r + gamma beta Qbar_min(xi', pi_bar(z')); y = r at a boundary, where no successor
+    is evaluated (R23)."""
+    y = batch.reward.clone()
+    live = batch.beta > 0
+    if live.any():
+        with torch.no_grad():
+            action = target_actor(batch.next_z[live])
+            q = torch.min(target_critics[0](batch.next_xi[live], action),
+                          target_critics[1](batch.next_xi[live], action))
+        y[live] = batch.reward[live] + gamma * batch.beta[live] * q
+    return y
+
+
+class Schedule:
+    """R27: critics start at >= 1000 TD-eligible transitions from >= 3 admitted episodes with
+    a one-off critic-only warm-up of 256 updates; then at most floor(N_TD / 8) completed
+    joint cycles of 2 executed critic updates + 1 actor-update attempt. An empty B_TD
+    defers (the cycle is not completed); training pauses when the allowance is spent."""
+
+    def __init__(self):
+        self.warmup_done = 0
+        self.cycles_done = 0
+        self.critic_updates_in_cycle = 0
+
+    def critics_ready(self, n_td: int, episodes: int) -> bool:
+        return n_td >= MIN_TD and episodes >= MIN_EPISODES
+
+    def allowance(self, n_td: int) -> int:
+        return n_td // TD_PER_CYCLE
+
+    def next_step(self, n_td: int, episodes: int) -> str:
+        """'wait' (critics not ready), 'warmup', 'critic', 'actor' or 'pause'."""
+        if not self.critics_ready(n_td, episodes):
+            return "wait"
+        if self.warmup_done < WARMUP_UPDATES:
+            return "warmup"
+        if self.cycles_done >= self.allowance(n_td):
+            return "pause"
+        if self.critic_updates_in_cycle < CRITIC_UPDATES_PER_CYCLE:
+            return "critic"
+        return "actor"
+
+    def record(self, step: str, executed: bool) -> None:
+        """Count a step; a critic step with an empty B_TD is not executed (deferred)."""
+        if step == "warmup" and executed:
+            self.warmup_done += 1
+        elif step == "critic" and executed:
+            self.critic_updates_in_cycle += 1
+        elif step == "actor":  # an attempt completes the cycle
+            self.cycles_done += 1
+            self.critic_updates_in_cycle = 0
+
+    def state_dict(self) -> dict:
+        return dict(self.__dict__)
+
+    def load_state_dict(self, state: dict) -> None:
+        self.__dict__.update(state)
+
+
+class Learner:
+    def __init__(self, c_res: float, normalizer, lambda_q: float = LAMBDA_Q,
+                 limits: SafetyLimits = DEFAULT_LIMITS, seed: int = 0):
+        torch.manual_seed(seed)
+        self.actor = ResidualPolicyNet(c_res)
+        self.critics = nn.ModuleList([Critic(), Critic()])
+        self.target_actor = copy.deepcopy(self.actor)
+        self.target_critics = copy.deepcopy(self.critics)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=ACTOR_LR)
+        self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=CRITIC_LR)
+        self.normalizer, self.limits, self.lambda_q = normalizer, limits, lambda_q
+        self.schedule = Schedule()
+
+    # -- critic ---------------------------------------------------------------------------
+    def critic_update(self, batch: Batch) -> dict | None:
+        """One twin-critic update on B_TD; None when B_TD is empty (deferred, R27)."""
+        keep = td_filter(batch, self.target_actor, self.normalizer, self.limits)
+        if not keep.any():
+            return None
+        rows = torch.as_tensor(np.flatnonzero(keep))
+        sub = Batch(*(getattr(batch, f)[rows] if isinstance(getattr(batch, f), torch.Tensor)
+                      else getattr(batch, f)[rows.numpy()] for f in Batch.__dataclass_fields__))
+        y = td_target(sub, self.target_actor, self.target_critics)
+        q = [critic(sub.xi, sub.delta) for critic in self.critics]
+        loss = 0.5 * sum(((qk - y) ** 2).mean() for qk in q)
+        self.critic_optimizer.zero_grad()
+        loss.backward()
+        self.critic_optimizer.step()
+        soft_update(self.target_critics, self.critics)
+        return {"critic_loss": float(loss), "q": float(q[0].mean()), "b_td": int(keep.sum())}
+
+    # -- actor ----------------------------------------------------------------------------
+    def actor_loss(self, q_xi, q_z, q_s, q_b, q_gripper, q_accepted, human_z, human_target,
+                   reg_z) -> tuple[torch.Tensor, dict]:
+        """L_pi = lambda_Q L_V + lambda_H L_H + lambda_R L_R (R25)."""
+        terms = {}
+        loss = torch.zeros(())
+        if self.lambda_q > 0 and len(q_z):
+            proposal = self.actor(q_z)
+            with torch.no_grad():
+                command = np.stack([compose_proposal(q_b[i], proposal[i].double().numpy(),
+                                                     q_s[i], q_gripper[i], self.normalizer)
+                                    for i in range(len(q_z))])
+            ok = torch.as_tensor(passes(command[:, :6], command[:, 6], q_accepted,
+                                        self.limits))
+            if ok.any():
+                q = torch.min(self.critics[0](q_xi[ok], proposal[ok]),
+                              self.critics[1](q_xi[ok], proposal[ok]))
+                terms["L_V"] = -q.mean()
+                loss = loss + self.lambda_q * terms["L_V"]
+        if len(human_z):
+            terms["L_H"] = ((self.actor(human_z) - human_target) ** 2).sum(-1).mean() / 6
+            loss = loss + LAMBDA_H * terms["L_H"]
+        if len(reg_z):
+            terms["L_R"] = (self.actor(reg_z) ** 2).sum(-1).mean() / 6
+            loss = loss + LAMBDA_R * terms["L_R"]
+        return loss, {k: float(v.detach()) for k, v in terms.items()}
+
+    def actor_update(self, *args) -> dict:
+        loss, terms = self.actor_loss(*args)
+        if loss.requires_grad:
+            self.actor_optimizer.zero_grad()
+            loss.backward()
+            self.actor_optimizer.step()
+            soft_update(self.target_actor, self.actor)
+        return terms

@@ -1,0 +1,179 @@
+"""Replay and learner rules on hand-built record streams (R20-R27): beta, eligibility and
+N_TD around takeovers and releases; boundaries without successors; per-batch filtering;
+deferral on an empty B_TD; the allowance arithmetic; human transitions never reach a critic;
+lambda_Q = 0 removes only the value term; zero residual-input weights at initialization."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from test_residual_actor import STATE, STATS
+
+from forcerft_drake.records import EpisodeRecord
+from forcerft_drake.rl.learner import (
+    WARMUP_UPDATES,
+    Batch,
+    Critic,
+    Learner,
+    Schedule,
+    td_filter,
+    td_target,
+)
+from forcerft_drake.rl.replay import build_replay
+from forcerft_drake.systems.safety_filter import REJECTED
+
+C_RES = 0.05
+
+
+def decision(index, segment, mode="autonomous", outcome=0, t=None, dx=0.0):
+    s = STATE + np.r_[dx, np.zeros(6)]
+    return {"index": index, "t_selection": 0.1 * index if t is None else t,
+            "t_feedback": 0.1 * index if t is None else t, "segment": segment, "mode": mode,
+            "s": list(s), "w": [0.1 * index] * 6, "dw": [0.0] * 6, "b": [0.01] * 6,
+            "b_g": 0.02, "residual": [0.001] * 6, "proposed": list(s),
+            "accepted": list(s), "filter_outcome": outcome, "filter_flags": 0,
+            "chunk_id": 0, "slot": index}
+
+
+def episode(name, modes, causes, terminal="success", detector=True, rejected=()):
+    """``modes``: the segment of each decision; ``causes``: how each segment ended."""
+    decisions = [decision(i, seg, "human" if seg % 2 else "autonomous",
+                          REJECTED if i in rejected else 0) for i, seg in enumerate(modes)]
+    segments = [{"t": 0.0, "ended": k, "started": k + 1 if k + 1 < len(causes) else -1,
+                 "cause": cause, "last_decision": -1} for k, cause in enumerate(causes)]
+    outcome = {"detector_success": (terminal == "success") if detector else None,
+               "operator_success": terminal == "success", "terminal": terminal}
+    return EpisodeRecord(Path(name), decisions, segments, outcome)
+
+
+TAKEOVER_EPISODE = [0] * 5 + [1] * 3 + [2] * 3  # 5 autonomous, 3 human, 3 autonomous
+
+
+def test_r21_takeover_and_release_give_the_expected_beta_and_n_td():
+    record = episode("a", TAKEOVER_EPISODE, ["takeover", "release", "success"])
+    replay = build_replay([record], STATS, C_RES)
+    # Segment 0: 4 links + the takeover boundary; segment 2: 2 links + the success boundary.
+    assert replay.n_td == 8
+    assert list(replay.beta) == [1, 1, 1, 1, 0, 1, 1, 0]
+    assert list(replay.reward) == [0, 0, 0, 0, 0, 0, 0, 1]  # no credit across a takeover
+    assert len(replay.human_z) == 3  # human transitions are imitation data only
+
+
+def test_r20_rejected_proposals_are_no_decisions():
+    record = episode("b", [0] * 6, ["timeout"], terminal="timeout", rejected=(2,))
+    replay = build_replay([record], STATS, C_RES)
+    assert replay.n_td == 5  # 0->1, 1->3, 3->4, 4->5, 5 boundary
+    assert list(replay.beta) == [1, 1, 1, 1, 0] and replay.reward.sum() == 0
+
+
+def test_r21_non_boundary_without_verified_successor_is_excluded():
+    record = episode("c", [0] * 4, ["aborted"], terminal="timeout")
+    replay = build_replay([record], STATS, C_RES)
+    assert replay.n_td == 3  # the last record: neither terminal nor linked
+    gap = episode("d", [0] * 4, ["timeout"], terminal="timeout")
+    gap.decisions[2]["index"] = 7
+    replay = build_replay([gap], STATS, C_RES)
+    assert replay.n_td == 0 and "gaps" in replay.rejected["d"]
+
+
+def test_r20_detector_disagreement_keeps_human_data_out_of_r_pol():
+    record = episode("e", TAKEOVER_EPISODE, ["takeover", "release", "success"],
+                     detector=False)
+    replay = build_replay([record], STATS, C_RES)
+    assert replay.n_td == 0 and replay.episodes == [] and len(replay.human_z) == 3
+
+
+def test_r24_human_targets_are_projected_onto_the_residual_range():
+    record = episode("f", TAKEOVER_EPISODE, ["takeover", "release", "success"])
+    record.decisions[6]["accepted"][0] += 0.05  # a big human correction in x
+    replay = build_replay([record], STATS, C_RES)
+    assert np.all(np.abs(replay.human_target) <= C_RES + 1e-12)
+    assert replay.human_target[1, 0] == pytest.approx(C_RES)
+
+
+def _batch(replay):
+    t = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
+    return Batch(t(np.c_[replay.z, replay.bg]), t(replay.delta), t(replay.reward),
+                 t(replay.beta), t(np.c_[replay.next_z, replay.next_bg]), t(replay.next_z),
+                 replay.next_s, replay.next_b, replay.next_gripper, replay.accepted)
+
+
+def test_r23_boundary_target_is_the_reward_and_successors_are_discounted():
+    replay = build_replay([episode("g", TAKEOVER_EPISODE, ["takeover", "release",
+                                                           "success"])], STATS, C_RES)
+    learner = Learner(C_RES, STATS.action)
+    batch = _batch(replay)
+    calls = []
+
+    class Spy(Critic):
+        def forward(self, xi, delta):
+            calls.append(len(xi))
+            return torch.full((len(xi),), 2.0)
+
+    y = td_target(batch, learner.target_actor, [Spy(), Spy()])
+    boundary = batch.beta == 0
+    assert torch.equal(y[boundary], batch.reward[boundary])  # y = r, nothing evaluated
+    assert calls == [int((~boundary).sum())] * 2
+    assert torch.allclose(y[~boundary], torch.full_like(y[~boundary], 0.99 * 2.0))
+
+
+def test_r22_filtering_selects_rows_without_touching_beta_or_n_td():
+    replay = build_replay([episode("h", TAKEOVER_EPISODE, ["takeover", "release",
+                                                           "success"])], STATS, C_RES)
+    batch = _batch(replay)
+    beta_before = batch.beta.clone()
+    far = batch.next_s.copy()
+    far[:, 0] += 1.0  # every successor command jumps: fails continuity
+    batch.next_s[:] = far
+    keep = td_filter(batch, Learner(C_RES, STATS.action).target_actor, STATS.action,
+                     Learner(C_RES, STATS.action).limits)
+    assert list(keep) == list((beta_before == 0).numpy())  # only boundaries remain
+    assert torch.equal(batch.beta, beta_before) and replay.n_td == 8
+
+
+def test_r27_empty_b_td_defers_and_the_allowance_pauses():
+    schedule = Schedule()
+    assert schedule.next_step(999, 5) == "wait" and schedule.next_step(1000, 2) == "wait"
+    for _ in range(WARMUP_UPDATES):
+        assert schedule.next_step(1000, 3) == "warmup"
+        schedule.record("warmup", True)
+    assert schedule.allowance(1007) == 125
+    assert schedule.next_step(1000, 3) == "critic"
+    schedule.record("critic", False)  # empty B_TD: deferred, not counted
+    assert schedule.next_step(1000, 3) == "critic" and schedule.critic_updates_in_cycle == 0
+    schedule.record("critic", True)
+    schedule.record("critic", True)
+    assert schedule.next_step(1000, 3) == "actor"
+    schedule.record("actor", True)
+    assert schedule.cycles_done == 1
+    schedule.cycles_done = 125
+    assert schedule.next_step(1000, 3) == "pause"
+    assert schedule.next_step(1008, 3) == "critic"  # more data, more allowance
+
+
+def test_r19_critics_start_blind_to_the_residual():
+    critic = Critic()
+    xi = torch.randn(4, critic.context_dim)
+    a, b = critic(xi, torch.zeros(4, 6)), critic(xi, torch.randn(4, 6))
+    assert torch.equal(a, b)
+
+
+def test_r25_lambda_q_zero_removes_only_the_value_term():
+    replay = build_replay([episode("i", TAKEOVER_EPISODE, ["takeover", "release",
+                                                           "success"])], STATS, C_RES)
+    batch = _batch(replay)
+    args = (batch.xi, torch.as_tensor(replay.z, dtype=torch.float32),
+            replay.next_s * 0 + np.asarray(STATE), replay.next_b * 0 + 0.01,
+            replay.next_gripper * 0 + 0.02, replay.accepted,
+            torch.as_tensor(replay.human_z, dtype=torch.float32),
+            torch.as_tensor(replay.human_target, dtype=torch.float32),
+            torch.as_tensor(replay.z, dtype=torch.float32))
+    with_q = Learner(C_RES, STATS.action, seed=1)
+    without_q = Learner(C_RES, STATS.action, lambda_q=0.0, seed=1)
+    torch.nn.init.constant_(with_q.critics[0].body[-1].bias, 3.0)
+    _, terms_q = with_q.actor_loss(*args)
+    _, terms_0 = without_q.actor_loss(*args)
+    assert "L_V" in terms_q and "L_V" not in terms_0
+    assert terms_q["L_H"] == pytest.approx(terms_0["L_H"])
+    assert terms_q["L_R"] == pytest.approx(terms_0["L_R"])
