@@ -119,14 +119,16 @@ def residual_bound(action_std, c_norm: float = C_NORM,
     return float(min(c_norm, np.min(d_max / sigma)))
 
 
-def compose_proposal(b_n, residual, decision_state, gripper: float,
+def compose_proposal(b_n, residual, decision_state, gripper,
                      normalizer: ActionNormalizer) -> np.ndarray:
     """R17: a_n = b_n + π(z_n) in decision-relative normalized coordinates, converted to an
     absolute TCP target with the same measured state; the gripper follows ``gripper``
     (the base command during autonomous execution)."""
-    action = np.empty(ACTION_SIZE)
-    action[POSE] = np.asarray(b_n, dtype=float) + np.asarray(residual, dtype=float)
-    action[GRIPPER] = normalizer.normalize(np.r_[np.zeros(6), gripper])[GRIPPER]
+    pose = np.asarray(b_n, dtype=float) + np.asarray(residual, dtype=float)
+    gripper = np.asarray(gripper, dtype=float)
+    action = np.empty((*np.broadcast_shapes(pose.shape[:-1], gripper.shape), ACTION_SIZE))
+    action[..., POSE] = pose
+    action[..., GRIPPER] = (gripper - normalizer.mean[GRIPPER]) / normalizer.std[GRIPPER]
     return from_model(action, decision_state, normalizer)
 
 

@@ -139,3 +139,27 @@ def test_normalizer_validation_and_round_trip():
     again = ActionNormalizer.from_dict(n.to_dict())
     np.testing.assert_array_equal(again.mean, n.mean)
     np.testing.assert_array_equal(again.std, n.std)
+
+
+def test_r17_batched_composition_equals_row_by_row():
+    rng = np.random.default_rng(3)
+    normalizer = ActionNormalizer(rng.normal(0, 0.01, 7), rng.uniform(0.005, 0.05, 7))
+    b, res = rng.normal(0, 1, (16, 6)), rng.normal(0, 0.05, (16, 6))
+    s = np.c_[rng.uniform(0.3, 0.7, (16, 3)), rng.uniform(-np.pi, np.pi, (16, 3)),
+              rng.uniform(0, 0.08, 16)]
+    g = rng.uniform(0, 0.08, 16)
+    batched = actions.compose_proposal(b, res, s, g, normalizer)
+    rows = np.stack([actions.compose_proposal(b[i], res[i], s[i], g[i], normalizer)
+                     for i in range(16)])
+    assert np.array_equal(batched, rows)
+
+
+def test_rotation_helpers_round_trip():
+    rng = np.random.default_rng(4)
+    rpy = np.c_[rng.uniform(-np.pi, np.pi, 64), rng.uniform(-1.5, 1.5, 64),
+                rng.uniform(-np.pi, np.pi, 64)]
+    assert np.allclose(actions.matrix_to_rpy(actions.rpy_to_matrix(rpy)), rpy, atol=1e-9)
+    axis = np.array([0.0, 0.6, 0.8])
+    R = actions.axis_angle_matrix(axis, 0.7)
+    assert actions.rotation_angle(R) == pytest.approx(0.7)
+    assert np.allclose(R @ axis, axis)

@@ -72,9 +72,8 @@ def td_filter(batch: Batch, target_actor: ResidualPolicyNet, normalizer,
     if len(rows):
         with torch.no_grad():
             residual = target_actor(batch.next_z[rows]).double().numpy()
-        command = np.stack([compose_proposal(batch.next_b[i], residual[k], batch.next_s[i],
-                                             batch.next_gripper[i], normalizer)
-                            for k, i in enumerate(rows)])
+        command = compose_proposal(batch.next_b[rows], residual, batch.next_s[rows],
+                                   batch.next_gripper[rows], normalizer)
         keep[rows] = passes(command[:, :6], command[:, 6], batch.accepted[rows], limits)
     return keep
 
@@ -178,10 +177,8 @@ class Learner:
         loss = torch.zeros(())
         if self.lambda_q > 0 and len(q_z):
             proposal = self.actor(q_z)
-            with torch.no_grad():
-                command = np.stack([compose_proposal(q_b[i], proposal[i].double().numpy(),
-                                                     q_s[i], q_gripper[i], self.normalizer)
-                                    for i in range(len(q_z))])
+            command = compose_proposal(q_b, proposal.detach().double().numpy(), q_s,
+                                       q_gripper, self.normalizer)
             ok = torch.as_tensor(passes(command[:, :6], command[:, 6], q_accepted,
                                         self.limits))
             if ok.any():

@@ -1,0 +1,38 @@
+"""The shipped priors (issue 3, R8): one force prior and one SmolVLA-SFT prior per task, small
+enough for the repository, loadable from any working directory, and producing a finite
+50 x 7 chunk from a real station observation."""
+
+import os
+
+import numpy as np
+import pytest
+
+from forcerft_drake.controller import PRIOR_CONTROLLERS, PRIORS_DIR, default_prior
+from forcerft_drake.stations.sim_station import SimStation, StationConfig
+from forcerft_drake.tasks import TASKS, make_task
+
+CHECKPOINTS = [(task, kind) for task in sorted(TASKS) for kind in PRIOR_CONTROLLERS]
+
+
+@pytest.mark.parametrize("task_name, kind", CHECKPOINTS)
+def test_shipped_prior_loads_and_decodes(task_name, kind, tmp_path, monkeypatch):
+    from forcerft_drake.episode import load_checked_prior
+
+    path = default_prior(task_name, kind)
+    assert (path / "model.safetensors").stat().st_size < 10e6  # aim: <= 10 MB each
+    monkeypatch.chdir(tmp_path)  # relative backbone paths must not depend on the cwd
+    task = make_task(task_name)
+    config = StationConfig()
+    prior = load_checked_prior(task, kind, config)
+    station = SimStation(task, task.sample_initial_state(1000), config)
+    context = station.CreateDefaultContext()
+    station.set_initial_state(context)
+    observation = {
+        "tcp_state": np.array(station.GetOutputPort("tcp_state").Eval(context)),
+        "wrench": np.zeros(6), "instruction": task.instruction,
+        "images": {name: np.array(station.GetOutputPort(name).Eval(context).data)
+                   for name in ("camera_ext", "camera_wrist")}}
+    prior.reset(0)
+    chunk = prior(observation)
+    assert chunk.shape == (50, 7) and np.all(np.isfinite(chunk))
+    assert os.path.commonpath([PRIORS_DIR, path]) == str(PRIORS_DIR)
