@@ -167,7 +167,8 @@ class Learner:
         loss.backward()
         self.critic_optimizer.step()
         soft_update(self.target_critics, self.critics)
-        return {"critic_loss": float(loss), "q": float(q[0].mean()), "b_td": int(keep.sum())}
+        return {"critic_loss": float(loss.detach()), "q": float(q[0].detach().mean()),
+                "b_td": int(keep.sum())}
 
     # -- actor ----------------------------------------------------------------------------
     def actor_loss(self, q_xi, q_z, q_s, q_b, q_gripper, q_accepted, human_z, human_target,
