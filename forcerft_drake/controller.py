@@ -1,5 +1,6 @@
 """The ForceRFT controller: WrenchFilter -> MotionPrior -> ChunkScheduler -> ResidualActor
--> SafetyFilter, one subdiagram with the station's port contract on both sides (DESIGN.md).
+-> (HumanArbiter) -> SafetyFilter, one subdiagram with the station's port contract on both
+sides (DESIGN.md).
 
 Inputs ``tcp_state``, ``wrench`` (raw), ``camera_ext``, ``camera_wrist``; outputs the
 accepted ``tcp_target`` and ``gripper_target`` and, for records and tests, ``selection``
@@ -18,7 +19,9 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.systems.chunk_scheduler import ChunkScheduler
+from forcerft_drake.systems.human_arbiter import HumanArbiter
 from forcerft_drake.systems.motion_prior import MotionPrior
+from forcerft_drake.systems.operator_base import OPERATOR_DECISION_SIZE
 from forcerft_drake.systems.residual_actor import ResidualActor
 from forcerft_drake.systems.safety_filter import SafetyFilter, SafetyLimits
 from forcerft_drake.systems.wrench_filter import WrenchFilter
@@ -41,9 +44,15 @@ def resolve_prior(task: str, kind: str, path: str | Path | None) -> Path:
 
 
 class ForceRFTController(Diagram):
+    """With an ``operator`` (an operator_base.Operator: scripted, SpaceMouse, keyboard) a
+    HumanArbiter sits between the actor and the filter (R11, R24); the operator's inputs
+    other than ``tcp_state`` and ``wrench`` (privileged simulation signals) are exported
+    under their own names. Without one nobody takes over and the arbiter outputs are
+    constant (autonomous, segment 0)."""
+
     def __init__(self, prior, init, time_step: float, latency: float = DEFAULT_LATENCY,
                  network=None, input_mask: str = "full", image_size=(128, 128),
-                 limits: SafetyLimits | None = None):
+                 limits: SafetyLimits | None = None, operator=None):
         super().__init__()
         builder = DiagramBuilder()
         stats = prior.stats
@@ -54,10 +63,6 @@ class ForceRFTController(Diagram):
         scheduler = builder.AddNamedSystem("chunk_scheduler", ChunkScheduler(stats.action))
         actor = builder.AddNamedSystem("residual_actor", ResidualActor(
             stats, np.r_[init.tcp_pose, init.gripper_command], network, input_mask))
-        # No operator yet: nobody takes over (the HumanArbiter drives these ports).
-        takeover = builder.AddNamedSystem("no_takeover", ConstantVectorSource([0.0]))
-        arbiter = builder.AddNamedSystem("autonomous_only", ConstantVectorSource([0.0, 0.0]))
-        builder.ExportOutput(arbiter.get_output_port(), "arbiter")  # mode, segment id
         safety = builder.AddNamedSystem("safety_filter", SafetyFilter(
             np.r_[init.tcp_pose, init.gripper_command], limits or SafetyLimits()))
 
@@ -74,14 +79,45 @@ class ForceRFTController(Diagram):
         builder.Connect(filtered, actor.GetInputPort("wrench"))
         builder.Connect(scheduler.GetOutputPort("request"), motion.GetInputPort("request"))
         builder.Connect(motion.GetOutputPort("chunk"), scheduler.GetInputPort("chunk"))
-        builder.Connect(takeover.get_output_port(), scheduler.GetInputPort("takeover"))
-        builder.Connect(takeover.get_output_port(), actor.GetInputPort("takeover"))
         builder.Connect(safety.GetOutputPort("accepted"),
                         scheduler.GetInputPort("dispatch_accepted"))
         for name in ("base_command", "base_gripper", "selection"):
             builder.Connect(scheduler.GetOutputPort(name), actor.GetInputPort(name))
+        initial = np.r_[init.tcp_pose, init.gripper_command]
+        if operator is None:
+            source = actor
+            takeover = builder.AddNamedSystem("no_takeover", ConstantVectorSource([0.0]))
+            takeover_port = takeover.get_output_port()
+            constants = {"arbiter": np.zeros(2), "human_base": np.zeros(6),
+                         "operator_target": initial,
+                         "operator_decision": np.zeros(OPERATOR_DECISION_SIZE)}
+            for name, value in constants.items():
+                builder.ExportOutput(builder.AddNamedSystem(
+                    f"no_operator_{name}", ConstantVectorSource(value)).get_output_port(), name)
+        else:
+            operator = builder.AddNamedSystem("operator", operator)
+            source = builder.AddNamedSystem("human_arbiter", HumanArbiter(stats.action,
+                                                                          initial))
+            builder.ConnectInput("tcp_state", operator.GetInputPort("tcp_state"))
+            builder.Connect(filtered, operator.GetInputPort("wrench"))
+            for index in range(operator.num_input_ports()):
+                port = operator.get_input_port(index)
+                if port.get_name() not in ("tcp_state", "wrench"):
+                    builder.ExportInput(port, port.get_name())
+            for name in ("takeover", "target", "decision"):
+                builder.Connect(operator.GetOutputPort(name),
+                                source.GetInputPort(f"operator_{name}"))
+            for name in ("tcp_target", "gripper_target", "decision"):
+                builder.Connect(actor.GetOutputPort(name), source.GetInputPort(f"actor_{name}"))
+            takeover_port = source.GetOutputPort("takeover")
+            for name in ("arbiter", "human_base"):
+                builder.ExportOutput(source.GetOutputPort(name), name)
+            builder.ExportOutput(operator.GetOutputPort("target"), "operator_target")
+            builder.ExportOutput(operator.GetOutputPort("decision"), "operator_decision")
+        builder.Connect(takeover_port, scheduler.GetInputPort("takeover"))
+        builder.Connect(takeover_port, actor.GetInputPort("takeover"))
         for name in ("tcp_target", "gripper_target"):
-            builder.Connect(actor.GetOutputPort(name), safety.GetInputPort(f"proposed_{name}"))
+            builder.Connect(source.GetOutputPort(name), safety.GetInputPort(f"proposed_{name}"))
             builder.ExportOutput(safety.GetOutputPort(name), name)
         builder.ExportOutput(actor.GetOutputPort("residual"), "residual")
         builder.ExportOutput(actor.GetOutputPort("decision"), "decision")

@@ -95,7 +95,10 @@ def add_recorder(builder, station, controller, path, metadata: dict, config: Sta
         path, metadata, image_size=(config.camera_width, config.camera_height)))
     for source, sink in (("decision", "decision"), ("tcp_target", "accepted_tcp_target"),
                          ("gripper_target", "accepted_gripper_target"),
-                         ("filter_status", "filter_status"), ("arbiter", "arbiter")):
+                         ("filter_status", "filter_status"), ("arbiter", "arbiter"),
+                         ("operator_target", "operator_target"),
+                         ("operator_decision", "operator_decision"),
+                         ("human_base", "human_base")):
         builder.Connect(controller.GetOutputPort(source), recorder.GetInputPort(sink))
     for name in ("camera_ext", "camera_wrist"):
         builder.Connect(station.GetOutputPort(name), recorder.GetInputPort(name))

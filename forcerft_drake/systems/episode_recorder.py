@@ -25,6 +25,7 @@ from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageRgb8U
 
 from forcerft_drake.records import PART_SUFFIX, PROFILE, TOPICS
+from forcerft_drake.systems.operator_base import OPERATOR_DECISION_SIZE
 from forcerft_drake.systems.residual_actor import DECISION_SIZE, split_decision
 
 MODES = ("autonomous", "human")
@@ -78,6 +79,11 @@ class EpisodeRecorder(LeafSystem):
         self._accepted_gripper = self.DeclareVectorInputPort("accepted_gripper_target", 1)
         self._status = self.DeclareVectorInputPort("filter_status", 2)
         self._arbiter = self.DeclareVectorInputPort("arbiter", 2)
+        self._op_target = self.DeclareVectorInputPort("operator_target", 7)
+        self._op_decision = self.DeclareVectorInputPort("operator_decision",
+                                                        OPERATOR_DECISION_SIZE)
+        self._human_base = self.DeclareVectorInputPort("human_base", 6)
+        self._last_human_count = 0
         width, height = image_size
         self._cameras = {name: self.DeclareAbstractInputPort(
             name, AbstractValue.Make(ImageRgb8U(width, height)))
@@ -99,25 +105,43 @@ class EpisodeRecorder(LeafSystem):
             self._last_segment, self._last_mode = segment, mode
         d = split_decision(self._decision.Eval(context))
         count = int(d["count"][0])
-        if count == self._last_count:
-            return
+        new_actor = count != self._last_count
         self._last_count = count
+        human = np.asarray(self._op_decision.Eval(context))
+        new_human = int(human[0]) != self._last_human_count
+        self._last_human_count = int(human[0])
         status = self._status.Eval(context)
         accepted = np.r_[self._accepted.Eval(context), self._accepted_gripper.Eval(context)]
-        t_n = float(d["t"][0])
-        record = {
-            "index": self._written, "t_selection": t_n, "t_feedback": t_n,
-            "segment": segment, "mode": MODES[mode], "s": _floats(d["s"]),
-            "w": _floats(d["w"]), "dw": _floats(d["dw"]), "b": _floats(d["b"]),
-            "b_g": float(d["b_g"][0]), "residual": _floats(d["residual"]),
-            "proposed": _floats(d["command"]), "accepted": _floats(accepted),
-            "filter_outcome": int(status[0]), "filter_flags": int(status[1]),
-            "chunk_id": int(d["selection"][1]), "slot": int(d["selection"][2])}
+        common = {"index": self._written, "segment": segment, "mode": MODES[mode],
+                  "accepted": _floats(accepted), "filter_outcome": int(status[0]),
+                  "filter_flags": int(status[1])}
+        if mode == 0 and new_actor:
+            t_n = float(d["t"][0])
+            record = {**common, "t_selection": t_n, "t_feedback": t_n, "s": _floats(d["s"]),
+                      "w": _floats(d["w"]), "dw": _floats(d["dw"]), "b": _floats(d["b"]),
+                      "b_g": float(d["b_g"][0]), "residual": _floats(d["residual"]),
+                      "proposed": _floats(d["command"]),
+                      "chunk_id": int(d["selection"][1]), "slot": int(d["selection"][2])}
+        elif mode == 1 and new_human:
+            # A human decision (R24): b is the frozen base target re-expressed at the
+            # decision pose; dw is left to the learner (R14 within the human segment); the
+            # gripper is the operator's own command.
+            target = _floats(self._op_target.Eval(context))
+            t_n = float(human[1])
+            record = {**common, "t_selection": t_n, "t_feedback": t_n,
+                      "s": _floats(human[2:9]), "w": _floats(human[9:15]), "dw": [0.0] * 6,
+                      "b": _floats(self._human_base.Eval(context)), "b_g": target[6],
+                      "residual": [0.0] * 6, "proposed": target, "chunk_id": -1, "slot": -1}
+        else:
+            # No decision, or the actor's decision at a takeover tick, which the arbiter
+            # overrode at once: never executed, so no decision (R20).
+            return
         self._message("/decision", t_n, record)
-        q = RollPitchYaw(d["s"][3:6]).ToQuaternion()
+        s_n = np.asarray(record["s"])
+        q = RollPitchYaw(s_n[3:6]).ToQuaternion()
         self._message("/tcp_pose", t_n, {
             "timestamp": _stamp(t_n), "frame_id": "base",
-            "pose": {"position": dict(zip("xyz", _floats(d["s"][:3]), strict=True)),
+            "pose": {"position": dict(zip("xyz", _floats(s_n[:3]), strict=True)),
                      "orientation": {"x": q.x(), "y": q.y(), "z": q.z(), "w": q.w()}}})
         if self._written % self._image_every == 0:
             for name, port in self._cameras.items():
