@@ -87,3 +87,41 @@ def test_wrong_checkpoints_are_refused(tmp_path):
     with pytest.raises(ForceRFTError, match="trained on plug_insertion, not ring_on_peg"):
         ring = make_task("ring_on_peg")
         build_episode(ring, ring.sample_initial_state(0), "smolvla_sft", prior_path=sft)
+
+
+def test_actor_executes_exactly_the_decision_the_scheduler_stored():
+    """Unrestricted updates (scheduler, prior) run before discrete ones (actor) at a tick:
+    the actor must still execute the chunk and slot the scheduler counted (R9, R10)."""
+    from pydrake.systems.framework import DiagramBuilder
+
+    from forcerft_drake.systems.residual_actor import split_decision
+
+    task = make_task("plug_insertion")
+    init = task.sample_initial_state(2003)
+    prior = AimAt(np.r_[np.asarray(init.tcp_pose[:3]) + [0.01, 0.0, 0.02], init.tcp_pose[3:],
+                        0.0])
+    builder = DiagramBuilder()
+    station = builder.AddSystem(SimStation(task, init, StationConfig()))
+    controller = builder.AddSystem(ForceRFTController(prior, init, 0.002))
+    for name in ("tcp_state", "wrench", "camera_ext", "camera_wrist"):
+        builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
+    for name in ("tcp_target", "gripper_target"):
+        builder.Connect(controller.GetOutputPort(name), station.GetInputPort(name))
+    simulator = Simulator(builder.Build())
+    station.set_initial_state(simulator.get_mutable_context())
+    scheduler = controller.GetSubsystemByName("chunk_scheduler")
+    compared = 0
+    for k in range(1, 16):
+        simulator.AdvanceTo(0.1 * k + 0.05)
+        root = simulator.get_context()
+        stored = scheduler.GetMyContextFromRoot(root).get_abstract_state(0).get_value()
+        record = split_decision(controller.actor.GetOutputPort("decision").Eval(
+            controller.actor.GetMyContextFromRoot(root)))
+        selection = stored["selection"]
+        if selection is None:
+            continue
+        assert record["t"][0] == pytest.approx(0.1 * k)
+        assert record["selection"][1] == selection.chunk.request_id
+        assert record["selection"][2] == selection.slot
+        compared += 1
+    assert compared >= 12

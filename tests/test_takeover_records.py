@@ -5,6 +5,8 @@ and turned into replay - modes, segments and boundaries as expected."""
 import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
+from test_human_arbiter import WindowOperator
+from test_prior_controller import STATS, AimAt
 
 from forcerft_drake.controller import ForceRFTController
 from forcerft_drake.episode import add_recorder
@@ -12,8 +14,6 @@ from forcerft_drake.records import read_episode
 from forcerft_drake.rl.replay import autonomous_transitions, human_corrections
 from forcerft_drake.stations.sim_station import SimStation, StationConfig
 from forcerft_drake.tasks import make_task
-from test_human_arbiter import WindowOperator
-from test_prior_controller import STATS, AimAt
 
 
 def test_takeover_and_release_are_recorded_as_segments(tmp_path):

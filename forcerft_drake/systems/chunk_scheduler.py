@@ -1,10 +1,14 @@
 """ChunkScheduler: dispatches prior chunks at the 10 Hz decisions (R9-R12).
 
-Drake runs all updates of one tick on the pre-update state, so a base command held only in
-discrete state would reach the ResidualActor one decision late. ``base_command`` is therefore
-an output computed from the stored (immutable) ChunkSchedule and the inputs at the current
-time; the periodic update stores the same decision. The acceptance of the previous dispatch
-must come from a state output (the station's ``command_status``), so no algebraic loop forms.
+Event order matters here. At one tick Drake applies all unrestricted updates (this
+scheduler's, the MotionPrior's) on the pre-update state, and *then* the discrete updates
+(the ResidualActor's, the SafetyFilter's), which see the post-unrestricted state. The update
+therefore stores the tick's decision (its time and selection), and ``base_command`` returns
+that stored decision when it is read at the same tick. So the actor executes exactly the
+chunk and slot the scheduler counted, with no decision of delay. A result the MotionPrior
+publishes at this tick is received at the next one. Read at any other time, the output is
+the decision the inputs would give then. The acceptance of the previous dispatch must come
+from a state-derived output (the SafetyFilter's ``accepted``), so no algebraic loop forms.
 """
 
 from __future__ import annotations
@@ -71,7 +75,11 @@ class ChunkScheduler(LeafSystem):
 
     def _calc_decision(self, context, output):
         """(selection, b_n, base gripper) of the decision at the current time."""
-        _, selection = self._decide(context)
+        memory = context.get_abstract_state(self._state).get_value()
+        if abs(memory.get("decided_at", -1.0) - context.get_time()) < 1e-9:
+            selection = memory["selection"]  # this tick's stored decision (module doc)
+        else:
+            _, selection = self._decide(context)
         base = None
         if selection is not None:
             chunk = selection.chunk
@@ -102,5 +110,6 @@ class ChunkScheduler(LeafSystem):
         output.set_value(Message(request=request))
 
     def _update(self, context, state):
-        memory, _ = self._decide(context)
+        memory, selection = self._decide(context)
+        memory.update(decided_at=context.get_time(), selection=selection)
         state.get_mutable_abstract_state(self._state).set_value(memory)
