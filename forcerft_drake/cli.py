@@ -76,7 +76,8 @@ def cmd_run(args) -> int:
         result, diagram = run_episode(task, seed, controller, scenario.station, meshcat,
                                       progress, prior_path=scenario.prior,
                                       prior_latency=scenario.prior_latency,
-                                      record_path=record)
+                                      record_path=record,
+                                      operator=args.operator or scenario.operator)
     summary = result.to_dict()
     summary["scenario"] = scenario.name
     summary["instruction"] = task.instruction
@@ -194,6 +195,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--controller", choices=CONTROLLER_CHOICES,
                      help="override the scenario's controller")
     run.add_argument("--no-replay", action="store_true", help="skip the Meshcat replay")
+    run.add_argument("--operator", choices=["none", "scripted"],
+                     help="the scripted corrective operator behind a HumanArbiter (prior "
+                     "controllers; default: the scenario's)")
     run.add_argument("--no-record", action="store_true",
                      help="skip the MCAP episode record (written for prior controllers)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -40,6 +40,7 @@ class EpisodeResult:
     timed_out: bool
     wall_time: float
     reset_needed: bool = False  # object lost outside its goal (see LOST_OFFSET)
+    takeovers: int = 0  # by the scripted operator; success by R29 needs none
     final_task_state: dict = field(default_factory=dict)
     initial_state: dict = field(default_factory=dict)
 
@@ -75,14 +76,24 @@ def load_checked_prior(task: Task, kind: str, config: StationConfig, prior_path=
 
 
 def make_prior_controller(task: Task, init: InitialState, kind: str, config: StationConfig,
-                          prior_path=None, latency: float | None = None):
-    """The ForceRFT controller diagram running a trained prior (R8)."""
+                          prior_path=None, latency: float | None = None,
+                          operator: str | None = None):
+    """The ForceRFT controller diagram running a trained prior (R8); ``operator="scripted"``
+    puts the task's scripted corrective operator behind a HumanArbiter (R11, R30)."""
     from forcerft_drake.controller import DEFAULT_LATENCY, ForceRFTController
 
     prior = load_checked_prior(task, kind, config, prior_path)
+    operator_system = None
+    if operator == "scripted":
+        operator_system = task.make_operator(init)
+        if operator_system is None:
+            raise ForceRFTError(f"task {task.name} has no scripted operator yet")
+    elif operator not in (None, "none"):
+        raise ForceRFTError(f"unknown operator {operator!r} (none or scripted)")
     controller = ForceRFTController(
         prior, init, config.time_step, DEFAULT_LATENCY if latency is None else latency,
-        image_size=(config.camera_width, config.camera_height))
+        image_size=(config.camera_width, config.camera_height), operator=operator_system)
+    controller.operator = operator_system
     controller.prior = prior
     return controller
 
@@ -107,7 +118,8 @@ def add_recorder(builder, station, controller, path, metadata: dict, config: Sta
 
 def build_episode(task: Task, init: InitialState, controller_kind: str,
                   config: StationConfig | None = None, meshcat=None, add_systems=None,
-                  prior_path=None, prior_latency: float | None = None, record_path=None):
+                  prior_path=None, prior_latency: float | None = None, record_path=None,
+                  operator: str | None = None):
     """Station + controller; ``add_systems(builder, station, controller)`` may add taps
     (recorders) before the diagram is built."""
     from forcerft_drake.controller import PRIOR_CONTROLLERS
@@ -117,9 +129,12 @@ def build_episode(task: Task, init: InitialState, controller_kind: str,
     station = builder.AddSystem(SimStation(task, init, config, meshcat))
     if controller_kind in PRIOR_CONTROLLERS:
         controller = builder.AddSystem(make_prior_controller(
-            task, init, controller_kind, config, prior_path, prior_latency))
+            task, init, controller_kind, config, prior_path, prior_latency, operator))
         for name in ("camera_ext", "camera_wrist"):
             builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
+        if controller.HasInputPort("held_object_pose"):  # the scripted operator's view
+            builder.Connect(station.GetOutputPort("held_object_pose"),
+                            controller.GetInputPort("held_object_pose"))
     else:
         controller = builder.AddSystem(task.make_controller(controller_kind, init))
     controller.set_name(f"{controller_kind}_controller")
@@ -146,13 +161,13 @@ def run_episode(task: Task, seed: int, controller_kind: str = "expert",
                 config: StationConfig | None = None, meshcat=None,
                 progress=None, add_systems=None, prior_path=None,
                 prior_latency: float | None = None,
-                record_path=None) -> tuple[EpisodeResult, object]:
+                record_path=None, operator: str | None = None) -> tuple[EpisodeResult, object]:
     """Simulate one episode; returns the result and the built diagram. With ``record_path``
     the ForceRFT controller's decisions go to an MCAP episode record."""
     init = task.sample_initial_state(seed)
     diagram, station, controller = build_episode(task, init, controller_kind, config, meshcat,
                                                  add_systems, prior_path, prior_latency,
-                                                 record_path)
+                                                 record_path, operator)
     if hasattr(controller, "prior"):
         controller.prior.reset(seed)
     simulator = Simulator(diagram)
@@ -202,10 +217,15 @@ def run_episode(task: Task, seed: int, controller_kind: str = "expert",
         controller.recorder.finish(float(context.get_time()), {
             "detector_success": None, "operator_success": bool(success),
             "terminal": terminal, "details": task.task_state(station, context)})
+    takeovers = 0
+    if getattr(controller, "operator", None) is not None:
+        takeovers = controller.operator.takeovers(controller.operator.GetMyContextFromRoot(
+            context))
     result = EpisodeResult(
         task=task.name, controller=controller_kind, seed=seed, success=success,
         duration=float(context.get_time()), protective_stop=stopped,
         stop_cause=StopCause.NAMES[int(status[STATUS_STOP_CAUSE])],
         timed_out=not (success or stopped or lost), wall_time=wall, reset_needed=lost,
+        takeovers=takeovers,
         final_task_state=task.task_state(station, context), initial_state=init.to_dict())
     return result, diagram

@@ -18,7 +18,8 @@ def _episode(args):
     from forcerft_drake.tasks import make_task
 
     result, _ = run_episode(make_task(scenario.task), seed, controller, scenario.station,
-                            prior_path=scenario.prior, prior_latency=scenario.prior_latency)
+                            prior_path=scenario.prior, prior_latency=scenario.prior_latency,
+                            operator=scenario.operator)
     return result.to_dict()
 
 
@@ -42,6 +43,7 @@ def evaluate(scenario, controller: str, seeds, jobs: int = 1, quiet: bool = Fals
         "protective_stops": sum(r["protective_stop"] for r in results),
         "timeouts": sum(r["timed_out"] for r in results),
         "resets_needed": sum(r.get("reset_needed", False) for r in results),
+        "takeovers": sum(r.get("takeovers", 0) for r in results),
         "seeds": [r["seed"] for r in results],
         "results": [{k: v for k, v in r.items() if k != "initial_state"} for r in results],
     }

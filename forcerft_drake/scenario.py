@@ -26,6 +26,7 @@ class Scenario:
     station: StationConfig = field(default_factory=StationConfig)
     prior: str | None = None  # checkpoint directory (default: the shipped one of the task)
     prior_latency: float | None = None  # s of simulated inference time
+    operator: str = "none"  # none | scripted (the task's corrective operator, R30)
 
 
 def _check_keys(section: str, data: dict, allowed: set[str]) -> None:
@@ -71,7 +72,7 @@ def load_scenario(path: str | Path) -> Scenario:
     if not isinstance(data, dict):
         raise ForceRFTError(f"{path}: expected a mapping at the top level")
     _check_keys(str(path), data, {"task", "controller", "seed", "station", "prior",
-                                  "prior_latency"})
+                                  "prior_latency", "operator"})
     if "task" not in data:
         raise ForceRFTError(f"{path}: missing required key 'task'")
     task = data["task"]
@@ -98,6 +99,11 @@ def load_scenario(path: str | Path) -> Scenario:
     seed = data.get("seed", 0)
     if not isinstance(seed, int) or isinstance(seed, bool):
         raise ForceRFTError(f"{path}: seed must be an integer, got {seed!r}")
+    operator = data.get("operator", "none")
+    if operator not in ("none", "scripted"):
+        raise ForceRFTError(f"{path}: operator must be none or scripted, got {operator!r}")
+    if operator == "scripted" and controller not in PRIOR_CONTROLLERS:
+        raise ForceRFTError(f"{path}: the scripted operator needs a prior controller")
     station = data.get("station") or {}
     if not isinstance(station, dict):
         raise ForceRFTError(f"{path}: 'station' must be a mapping")
@@ -121,4 +127,4 @@ def load_scenario(path: str | Path) -> Scenario:
     if config.camera_width < 8 or config.camera_height < 8:
         raise ForceRFTError(f"{path}: camera size must be at least 8x8")
     return Scenario(name=path.stem, task=task, controller=controller, seed=seed,
-                    station=config, prior=prior, prior_latency=latency)
+                    station=config, prior=prior, prior_latency=latency, operator=operator)

@@ -34,6 +34,9 @@ def error_line(capsys, argv) -> str:
      "workspace_lower must be 3 numbers"),
     ("- just\n- a list\n", "expected a mapping"),
     ("controller: expert\n", "missing required key 'task'"),
+    ("task: plug_insertion\noperator: human\n", "operator must be none or scripted"),
+    ("task: plug_insertion\ncontroller: expert\noperator: scripted\n",
+     "needs a prior controller"),
 ])
 def test_bad_scenarios_are_one_line_errors(tmp_path, capsys, content, message):
     scenario = tmp_path / "bad.yaml"

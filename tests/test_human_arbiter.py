@@ -25,7 +25,7 @@ class WindowOperator(Operator):
         super().__init__(initial)
         self.start, self.stop = start, stop
 
-    def decide(self, context, t, s, w, in_control, target):
+    def decide(self, context, t, s, w, in_control, target, memory):
         control = self.start - 1e-9 <= t < self.stop - 1e-9
         return control, (HUMAN_TARGET if control else target)
 

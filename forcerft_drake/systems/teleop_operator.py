@@ -49,7 +49,7 @@ class TeleopOperator(Operator):
         # the simulation state by nature (it cannot be replayed from a context).
         self._buttons = (0, 0)
 
-    def decide(self, context, t, s, w, in_control, target):
+    def decide(self, context, t, s, w, in_control, target, memory):
         axes, buttons = self._device()
         buttons = tuple(buttons) + (0,) * max(0, 2 - len(buttons))
         pressed = [b and not p for b, p in zip(buttons[:2], self._buttons, strict=True)]

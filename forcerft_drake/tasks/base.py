@@ -98,6 +98,10 @@ class Task(ABC):
         for changes a system may not make itself, such as removing wiped-off geometry."""
         return None
 
+    def make_operator(self, init: InitialState):
+        """The scripted corrective operator of this task (R30), or None if it has none."""
+        return None
+
     def connect_controller(self, builder, station, controller) -> None:
         """Wire privileged inputs of a scripted controller, if it has any."""
         return None

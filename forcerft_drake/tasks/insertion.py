@@ -194,3 +194,21 @@ class InsertionController(ScriptedController):
             X = RigidTransform(X.rotation() @ axis, X.translation())
             target = X @ self.X_tcp_obj.inverse()
         return target
+
+
+def add_held_object_probe(builder, parts, body: str) -> dict:
+    """Export the held object's privileged pose (``held_object_pose``) from the station."""
+    from forcerft_drake.tasks.held_object_probe import HeldObjectProbe
+
+    probe = builder.AddNamedSystem("held_object_probe", HeldObjectProbe(parts.plant, body))
+    builder.Connect(parts.plant.get_body_poses_output_port(), probe.get_input_port())
+    return {"held_object_pose": probe.get_output_port()}
+
+
+def make_insertion_operator(init, fixture_xy_yaw, symmetry: int, tip_below_origin: float):
+    from forcerft_drake.tasks.insertion_operator import InsertionOperator
+
+    x, y, yaw = fixture_xy_yaw
+    return InsertionOperator(np.r_[init.tcp_pose, init.gripper_command], [x, y],
+                             init.params["entry_z"], init.params["goal_depth_z"], yaw,
+                             symmetry, tip_below_origin)

@@ -22,7 +22,9 @@ from forcerft_drake.tasks.base import (
 )
 from forcerft_drake.tasks.insertion import (
     InsertionController,
+    add_held_object_probe,
     held_object_pose,
+    make_insertion_operator,
     perceive_fixture,
     perceive_grasp,
     sample_grasp,
@@ -77,6 +79,14 @@ class PlugInsertion(Task):
         inside = max(abs(v) for v in state["plug_offset_xy"]) < SOCKET_HOLE / 2
         inserted = inside and state["plug_bottom_height"] < INSERTED_TOLERANCE
         return bool(inserted and state["gripper_width"] > RELEASED_WIDTH)
+
+    def add_systems(self, builder, parts):
+        return add_held_object_probe(builder, parts, "plug")
+
+    def make_operator(self, init: InitialState):
+        x, y, _, yaw = init.params["socket"]
+        return make_insertion_operator(init, (x, y, yaw), symmetry=4,
+                                       tip_below_origin=PLUG[2] / 2)
 
     def make_controller(self, kind: str, init: InitialState):
         if kind == "idle":

@@ -22,7 +22,9 @@ from forcerft_drake.tasks.base import (
 )
 from forcerft_drake.tasks.insertion import (
     InsertionController,
+    add_held_object_probe,
     held_object_pose,
+    make_insertion_operator,
     perceive_fixture,
     perceive_grasp,
     sample_grasp,
@@ -77,6 +79,14 @@ class RingOnPeg(Task):
         around = np.hypot(*state["ring_offset_xy"]) < 0.004  # the peg is through the ring
         seated = around and state["ring_bottom_height"] < SEATED_TOLERANCE
         return bool(seated and state["gripper_width"] > RELEASED_WIDTH)
+
+    def add_systems(self, builder, parts):
+        return add_held_object_probe(builder, parts, "ring")
+
+    def make_operator(self, init: InitialState):
+        x, y, _ = init.params["peg"]
+        return make_insertion_operator(init, (x, y, 0.0), symmetry=0,
+                                       tip_below_origin=RING_HEIGHT / 2)
 
     def make_controller(self, kind: str, init: InitialState):
         if kind == "idle":
