@@ -3,6 +3,12 @@ import os
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
+
+# Timing deadlines make property tests flaky on two shared cores; the examples' count, not
+# their speed, is what these tests are about.
+settings.register_profile("forcerft", deadline=None)
+settings.load_profile("forcerft")
 
 
 @pytest.fixture(scope="session")
