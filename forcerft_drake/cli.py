@@ -22,6 +22,7 @@ commands:
   evaluate  run many seeded episodes of a scenario and count successes (R29)
   collect-demos  record scripted-expert demonstrations as a LeRobotDataset v3
   train-prior    supervised fine-tuning of the force prior or the SmolVLA-SFT baseline (R7)
+  online         human-in-the-loop residual RL with the scripted operator (R18-R27, R30)
 """
 
 
@@ -179,6 +180,43 @@ def cmd_train_prior(args) -> int:
     return 0
 
 
+def cmd_online(args) -> int:
+    from tqdm import tqdm
+
+    from forcerft_drake.controller import resolve_prior
+    from forcerft_drake.prior.demo_data import PriorStats
+    from forcerft_drake.rl.online import VARIANTS, OnlineConfig, OnlineRun, simulated_runner
+    from forcerft_drake.tasks import make_task
+
+    task = make_task(args.task)
+    if args.variant not in VARIANTS:
+        raise ForceRFTError(f"unknown variant {args.variant!r}")
+    if args.budget_minutes <= 0:
+        raise ForceRFTError("--budget-minutes must be positive")
+    if task.make_operator(task.sample_initial_state(0)) is None:
+        raise ForceRFTError(f"task {task.name} has no scripted operator yet")
+    checkpoint = resolve_prior(task.name, "force_prior", args.prior)
+    config = OnlineConfig(task=task.name, variant=args.variant,
+                          budget_minutes=args.budget_minutes, seed=args.seed)
+    out = Path(args.out)
+    run = OnlineRun(config, out, PriorStats.load(checkpoint),
+                    simulated_runner(task.name, args.prior), resume=args.resume)
+    total = config.budget_minutes * 60
+    with tqdm(total=total, initial=total - run.budget_left(), unit="sim s",
+              disable=args.quiet,
+              bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}]") as bar:
+        def progress(metrics):
+            bar.update(min(total, total - run.budget_left()) - bar.n)
+            bar.set_postfix(ep=metrics["episode"], ok=metrics["success"],
+                            n_td=metrics["n_td"], cycles=metrics["cycles"])
+
+        counters = run.run(progress)
+    print(f"{task.name} / {args.variant}: {counters['episodes']} episodes, "
+          f"{counters['takeovers']} takeovers, {run.learner.schedule.cycles_done} joint "
+          f"cycles; wrote {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="forcerft", description=DESCRIPTION,
@@ -258,13 +296,30 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--resume", action="store_true", help="continue an interrupted run")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(func=cmd_train_prior)
+
+    online = sub.add_parser(
+        "online", help="online residual RL with the scripted operator (R18-R27)",
+        description="Run episodes of the force prior + residual actor with the task's scripted "
+        "operator in the loop; learn between episodes from their MCAP records (replay rules "
+        "R20-R22, twin critics, the R27 schedule); checkpoints every 500 joint cycles and at "
+        "the end. The budget counts simulated time of data collection (R30).")
+    online.add_argument("--task", required=True)
+    online.add_argument("--variant", default="forcerft",
+                        choices=["forcerft", "residual-imitation", "no-dw", "no-wrist"])
+    online.add_argument("--budget-minutes", type=float, default=30.0)
+    online.add_argument("--out", required=True, help="run directory (new, or --resume)")
+    online.add_argument("--prior", help="force-prior checkpoint (default: the shipped one)")
+    online.add_argument("--seed", type=int, default=0)
+    online.add_argument("--resume", action="store_true")
+    online.add_argument("--quiet", action="store_true")
+    online.set_defaults(func=cmd_online)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command in ("run", "evaluate", "train-prior"):
+    if args.command in ("run", "evaluate", "train-prior", "online"):
         import torch
 
         torch.set_num_threads(1)  # small models on 2 shared cores: one thread is faster

@@ -77,7 +77,8 @@ def load_checked_prior(task: Task, kind: str, config: StationConfig, prior_path=
 
 def make_prior_controller(task: Task, init: InitialState, kind: str, config: StationConfig,
                           prior_path=None, latency: float | None = None,
-                          operator: str | None = None):
+                          operator: str | None = None, actor_weights: dict | None = None,
+                          input_mask: str = "full"):
     """The ForceRFT controller diagram running a trained prior (R8); ``operator="scripted"``
     puts the task's scripted corrective operator behind a HumanArbiter (R11, R30)."""
     from forcerft_drake.controller import DEFAULT_LATENCY, ForceRFTController
@@ -90,9 +91,18 @@ def make_prior_controller(task: Task, init: InitialState, kind: str, config: Sta
             raise ForceRFTError(f"task {task.name} has no scripted operator yet")
     elif operator not in (None, "none"):
         raise ForceRFTError(f"unknown operator {operator!r} (none or scripted)")
+    network = None
+    if actor_weights is not None:  # ForceRFT: the residual actor on the prior (R13-R17)
+        from forcerft_drake.actions import residual_bound
+        from forcerft_drake.rl.networks import ResidualPolicyNet
+
+        network = ResidualPolicyNet(residual_bound(prior.stats.action.std))
     controller = ForceRFTController(
         prior, init, config.time_step, DEFAULT_LATENCY if latency is None else latency,
+        network=network, input_mask=input_mask,
         image_size=(config.camera_width, config.camera_height), operator=operator_system)
+    if actor_weights is not None:
+        controller.actor.set_actor_weights(actor_weights)
     controller.operator = operator_system
     controller.prior = prior
     return controller
@@ -119,7 +129,8 @@ def add_recorder(builder, station, controller, path, metadata: dict, config: Sta
 def build_episode(task: Task, init: InitialState, controller_kind: str,
                   config: StationConfig | None = None, meshcat=None, add_systems=None,
                   prior_path=None, prior_latency: float | None = None, record_path=None,
-                  operator: str | None = None):
+                  operator: str | None = None, actor_weights: dict | None = None,
+                  input_mask: str = "full"):
     """Station + controller; ``add_systems(builder, station, controller)`` may add taps
     (recorders) before the diagram is built."""
     from forcerft_drake.controller import PRIOR_CONTROLLERS
@@ -129,7 +140,8 @@ def build_episode(task: Task, init: InitialState, controller_kind: str,
     station = builder.AddSystem(SimStation(task, init, config, meshcat))
     if controller_kind in PRIOR_CONTROLLERS:
         controller = builder.AddSystem(make_prior_controller(
-            task, init, controller_kind, config, prior_path, prior_latency, operator))
+            task, init, controller_kind, config, prior_path, prior_latency, operator,
+            actor_weights, input_mask))
         for name in ("camera_ext", "camera_wrist"):
             builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
         if controller.HasInputPort("held_object_pose"):  # the scripted operator's view
@@ -150,6 +162,11 @@ def build_episode(task: Task, init: InitialState, controller_kind: str,
             builder, station, controller, record_path,
             {"task": task.name, "controller": controller_kind, "seed": init.seed,
              "initial_state": init.to_dict()}, config)
+        controller.detector = task.make_detector(init)
+        if controller.detector is not None:
+            builder.AddNamedSystem("reward_detector", controller.detector)
+            builder.Connect(station.GetOutputPort("tcp_state"),
+                            controller.detector.get_input_port())
     if add_systems is not None:
         add_systems(builder, station, controller)
     diagram = builder.Build()
@@ -161,13 +178,15 @@ def run_episode(task: Task, seed: int, controller_kind: str = "expert",
                 config: StationConfig | None = None, meshcat=None,
                 progress=None, add_systems=None, prior_path=None,
                 prior_latency: float | None = None,
-                record_path=None, operator: str | None = None) -> tuple[EpisodeResult, object]:
+                record_path=None, operator: str | None = None, actor_weights: dict | None = None,
+                input_mask: str = "full") -> tuple[EpisodeResult, object]:
     """Simulate one episode; returns the result and the built diagram. With ``record_path``
     the ForceRFT controller's decisions go to an MCAP episode record."""
     init = task.sample_initial_state(seed)
     diagram, station, controller = build_episode(task, init, controller_kind, config, meshcat,
                                                  add_systems, prior_path, prior_latency,
-                                                 record_path, operator)
+                                                 record_path, operator, actor_weights,
+                                                 input_mask)
     if hasattr(controller, "prior"):
         controller.prior.reset(seed)
     simulator = Simulator(diagram)
@@ -212,10 +231,14 @@ def run_episode(task: Task, seed: int, controller_kind: str = "expert",
     if getattr(controller, "recorder", None) is not None:
         terminal = ("success" if success else "protective_stop" if stopped
                     else "reset" if lost else "timeout")
-        # The operator's annotation is the task's privileged success predicate (R20); no
-        # frozen reward detector is configured yet.
+        # The operator's annotation is the task's privileged success predicate; the frozen
+        # detector sees only robot observations (R20). None: the task has no detector yet.
+        detector = None
+        if controller.detector is not None:
+            detector = bool(controller.detector.get_output_port().Eval(
+                controller.detector.GetMyContextFromRoot(context))[0] > 0.5)
         controller.recorder.finish(float(context.get_time()), {
-            "detector_success": None, "operator_success": bool(success),
+            "detector_success": detector, "operator_success": bool(success),
             "terminal": terminal, "details": task.task_state(station, context)})
     takeovers = 0
     if getattr(controller, "operator", None) is not None:

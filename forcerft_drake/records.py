@@ -158,3 +158,35 @@ def read_episodes(paths) -> tuple[list[EpisodeRecord], list[str]]:
         except RecordError as error:
             problems.append(str(error))
     return records, problems
+
+
+def write_record(path: str | Path, decisions: list[dict], segments: list[dict],
+                 outcome: dict, metadata: dict | None = None) -> Path:
+    """Write a finished episode record from plain messages (replays, tests, conversions).
+    The EpisodeRecorder writes the same topics while an episode runs."""
+    import os
+
+    from mcap.writer import Writer
+
+    path = Path(path)
+    if path.exists():
+        raise FileExistsError(f"episode record {path} already exists")
+    part = path.with_name(path.name + PART_SUFFIX)
+    with open(part, "xb") as stream:
+        writer = Writer(stream)
+        writer.start(profile=PROFILE, library="forcerft_drake")
+        channels = {}
+        for topic, (name, schema) in TOPICS.items():
+            schema_id = writer.register_schema(name, "jsonschema", json.dumps(schema).encode())
+            channels[topic] = writer.register_channel(topic, "json", schema_id)
+        writer.add_metadata("episode", {k: json.dumps(v) for k, v in (metadata or {}).items()})
+        for topic, messages in (("/decision", decisions), ("/segment", segments),
+                                ("/outcome", [outcome])):
+            for message in messages:
+                ns = int(round(message.get("t_selection", message.get("t", 0.0)) * 1e9))
+                writer.add_message(channels[topic], ns, json.dumps(message).encode(), ns)
+        writer.finish()
+        stream.flush()
+        os.fsync(stream.fileno())
+    os.replace(part, path)
+    return path

@@ -62,6 +62,9 @@ class Replay:
     next_b: np.ndarray  # (N, 6)
     next_gripper: np.ndarray  # (N,) successor base gripper command (m)
     accepted: np.ndarray  # (N, 7) command accepted at n: the continuity reference at n + 1
+    s: np.ndarray  # (N, 7) decision states, b (N, 6) and base gripper (N,) of decision n:
+    b: np.ndarray  # what the actor's current proposal is composed with for the checks of
+    gripper: np.ndarray  # the value term (R25)
     human_z: np.ndarray  # (M, 25)
     human_target: np.ndarray  # (M, 6) projected delta^H (R24)
     episodes: list[str] = field(default_factory=list)  # admitted to R_pol
@@ -133,7 +136,9 @@ def autonomous_transitions(record, stats, mask: str = "full") -> list[dict]:
             item = {"z": actor_input(stats, d["s"], d["w"], d["dw"], d["b"], mask),
                     "bg": normalized_gripper(stats, d["b_g"]),
                     "delta": np.asarray(d["residual"], float),
-                    "accepted": np.asarray(d["accepted"], float)}
+                    "accepted": np.asarray(d["accepted"], float),
+                    "s": np.asarray(d["s"], float), "b": np.asarray(d["b"], float),
+                    "gripper": float(d["b_g"])}
             if k + 1 < len(executed):
                 nxt = executed[k + 1]
                 between = [r["index"] for r in records if d["index"] < r["index"] <
@@ -208,5 +213,7 @@ def build_replay(records, stats, c_res: float, mask: str = "full",
         next_bg=stack(transitions, "next_bg", 0), next_s=stack(transitions, "next_s", 7),
         next_b=stack(transitions, "next_b", 6),
         next_gripper=stack(transitions, "next_gripper", 0),
-        accepted=stack(transitions, "accepted", 7), human_z=stack(humans, "z", ACTOR_INPUT_DIM),
+        accepted=stack(transitions, "accepted", 7), s=stack(transitions, "s", 7),
+        b=stack(transitions, "b", 6), gripper=stack(transitions, "gripper", 0),
+        human_z=stack(humans, "z", ACTOR_INPUT_DIM),
         human_target=stack(humans, "target", 6), episodes=admitted, rejected=rejected)

@@ -98,6 +98,11 @@ class Task(ABC):
         for changes a system may not make itself, such as removing wiped-off geometry."""
         return None
 
+    def make_detector(self, init: InitialState):
+        """The frozen reward detector (R20): a system with input ``tcp_state`` and output
+        ``success``, seeing only what a real robot has; None if the task has none yet."""
+        return None
+
     def make_operator(self, init: InitialState):
         """The scripted corrective operator of this task (R30), or None if it has none."""
         return None

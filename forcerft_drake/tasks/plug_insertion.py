@@ -88,6 +88,11 @@ class PlugInsertion(Task):
         return make_insertion_operator(init, (x, y, yaw), symmetry=4,
                                        tip_below_origin=PLUG[2] / 2)
 
+    def make_detector(self, init: InitialState):
+        from forcerft_drake.tasks.insertion_detector import InsertionDetector
+
+        return InsertionDetector(init, RELEASED_WIDTH)
+
     def make_controller(self, kind: str, init: InitialState):
         if kind == "idle":
             return IdleController(init)

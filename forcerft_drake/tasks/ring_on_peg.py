@@ -88,6 +88,11 @@ class RingOnPeg(Task):
         return make_insertion_operator(init, (x, y, 0.0), symmetry=0,
                                        tip_below_origin=RING_HEIGHT / 2)
 
+    def make_detector(self, init: InitialState):
+        from forcerft_drake.tasks.insertion_detector import InsertionDetector
+
+        return InsertionDetector(init, RELEASED_WIDTH)
+
     def make_controller(self, kind: str, init: InitialState):
         if kind == "idle":
             return IdleController(init)

@@ -1,0 +1,262 @@
+"""Online human-in-the-loop residual learning (R18-R27, R30): episodes with the scripted
+operator in the loop, learning between episodes from their MCAP records, new actor weights
+for the next episode.
+
+**Budget.** It counts simulated time of data collection, as the paper's 30 minutes count
+robot time (R30).
+
+**Learning after each episode:**
+- Before the critics exist, human supervision adapts the actor (R27). After every episode
+  with corrections, ``imitation_updates`` actor updates are made with L_H + L_R only (lambda_Q
+  has nothing to act on yet). They are counted separately and are not joint cycles.
+- Once N_TD >= 1000 from >= 3 admitted episodes, the 256-update critic warm-up runs. Then
+  joint cycles follow until the allowance floor(N_TD / 8) is spent, and training pauses until
+  more data arrives. An empty B_TD defers the rest of the round (R27).
+
+**Checkpoints.** Every 500 joint cycles and at the end. They hold the networks, optimizers,
+schedule, counters, random generator and config. Each is written to a temporary directory
+and renamed, and ``latest`` is updated atomically. ``--resume`` continues from the newest,
+and the records already on disk are the replay.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from forcerft_drake.errors import ForceRFTError
+from forcerft_drake.rl.learner import BATCH_ACTOR_Q, BATCH_HUMAN, BATCH_TD, Batch, Learner
+from forcerft_drake.rl.replay import Replay, build_replay
+
+VARIANTS = {  # R30
+    "forcerft": {"lambda_q": 0.1, "mask": "full"},
+    "residual-imitation": {"lambda_q": 0.0, "mask": "full"},
+    "no-dw": {"lambda_q": 0.1, "mask": "no_dw"},
+    "no-wrist": {"lambda_q": 0.1, "mask": "no_wrist"},
+}
+CHECKPOINTS, RECORDS, METRICS = "checkpoints", "records", "metrics.jsonl"
+
+
+@dataclass
+class OnlineConfig:
+    task: str
+    variant: str = "forcerft"
+    budget_minutes: float = 30.0
+    seed: int = 0
+    first_episode_seed: int = 5000  # disjoint from demonstrations (0+) and evaluation (1000+)
+    imitation_updates: int = 50
+    checkpoint_every: int = 500  # joint cycles (R30)
+
+
+def _tensor(a) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(a), dtype=torch.float32)
+
+
+class OnlineRun:
+    """``episode_runner(seed, actor_weights, record_path, input_mask) -> EpisodeResult``
+    runs one episode and finishes its record (simulation: ``simulated_runner``)."""
+
+    def __init__(self, config: OnlineConfig, out: Path, stats, episode_runner,
+                 resume: bool = False):
+        if config.variant not in VARIANTS:
+            raise ForceRFTError(f"unknown variant {config.variant!r} "
+                                f"(choose from {', '.join(VARIANTS)})")
+        from forcerft_drake.actions import residual_bound
+
+        self.config, self.out, self.stats = config, Path(out), stats
+        self.runner = episode_runner
+        self.variant = VARIANTS[config.variant]
+        self.c_res = residual_bound(stats.action.std)
+        self.learner = Learner(self.c_res, stats.action, lambda_q=self.variant["lambda_q"],
+                               seed=config.seed)
+        self.rng = np.random.default_rng(config.seed)
+        self.counters = {"episodes": 0, "sim_seconds": 0.0, "takeovers": 0,
+                         "imitation_updates": 0, "critic_updates": 0, "deferred": 0,
+                         "cycles_at_last_checkpoint": 0}
+        self.replay: Replay | None = None
+        if resume:
+            self._restore()
+        elif self.out.exists() and any(self.out.iterdir()):
+            raise ForceRFTError(f"output directory {self.out} already exists and is not "
+                                "empty (use --resume to continue a run)")
+        (self.out / RECORDS).mkdir(parents=True, exist_ok=True)
+
+    # -- the loop ---------------------------------------------------------------------------
+    def budget_left(self) -> float:
+        return self.config.budget_minutes * 60.0 - self.counters["sim_seconds"]
+
+    def run(self, progress=None) -> dict:
+        while self.budget_left() > 0:
+            metrics = self.episode()
+            if progress is not None:
+                progress(metrics)
+        self.checkpoint()
+        return self.counters
+
+    def episode(self) -> dict:
+        k = self.counters["episodes"]
+        record = self.out / RECORDS / f"episode_{k:05d}.mcap"
+        result = self.runner(self.config.first_episode_seed + k,
+                             self.learner.actor.state_dict(), record, self.variant["mask"])
+        self.counters["episodes"] += 1
+        self.counters["sim_seconds"] += float(result.duration)
+        self.counters["takeovers"] += int(result.takeovers)
+        self.replay = self._load_replay()
+        losses = self.learn()
+        metrics = {"episode": k, "seed": self.config.first_episode_seed + k,
+                   "success": bool(result.success), "takeovers": int(result.takeovers),
+                   "duration": float(result.duration), "n_td": self.replay.n_td,
+                   "admitted": len(self.replay.episodes), "human": len(self.replay.human_z),
+                   "cycles": self.learner.schedule.cycles_done,
+                   "allowed": self.learner.schedule.allowance(self.replay.n_td),
+                   **{k2: v for k2, v in self.counters.items() if k2 != "episodes"},
+                   **losses}
+        with open(self.out / METRICS, "a") as handle:
+            handle.write(json.dumps(metrics) + "\n")
+        done = self.learner.schedule.cycles_done
+        if done - self.counters["cycles_at_last_checkpoint"] >= self.config.checkpoint_every:
+            self.checkpoint()
+        return metrics
+
+    def _load_replay(self) -> Replay:
+        from forcerft_drake.records import read_episodes
+
+        records, problems = read_episodes(sorted((self.out / RECORDS).glob("*.mcap")))
+        for problem in problems:
+            print(f"forcerft: skipped {problem}")
+        return build_replay(records, self.stats, self.c_res, self.variant["mask"])
+
+    # -- learning ---------------------------------------------------------------------------
+    def _sample(self, size: int) -> Batch:
+        r = self.replay
+        rows = self.rng.integers(0, r.n_td, size)
+        return Batch(_tensor(np.c_[r.z[rows], r.bg[rows]]), _tensor(r.delta[rows]),
+                     _tensor(r.reward[rows]), _tensor(r.beta[rows]),
+                     _tensor(np.c_[r.next_z[rows], r.next_bg[rows]]), _tensor(r.next_z[rows]),
+                     r.next_s[rows], r.next_b[rows], r.next_gripper[rows], r.accepted[rows])
+
+    def _actor_step(self, use_value: bool) -> dict:
+        """One actor update (R25): the value term over sampled autonomous contexts (when
+        the critics train), imitation of projected human targets, regularization."""
+        r = self.replay
+        empty = torch.zeros(0, r.z.shape[1])
+        if use_value and r.n_td:
+            rows = self.rng.integers(0, r.n_td, BATCH_ACTOR_Q)
+            value = (_tensor(np.c_[r.z[rows], r.bg[rows]]), _tensor(r.z[rows]), r.s[rows],
+                     r.b[rows], r.gripper[rows], r.accepted[rows])
+        else:
+            value = (empty, empty, np.zeros((0, 7)), np.zeros((0, 6)), np.zeros(0),
+                     np.zeros((0, 7)))
+        if len(r.human_z):
+            rows = self.rng.integers(0, len(r.human_z), BATCH_HUMAN)
+            human = (_tensor(r.human_z[rows]), _tensor(r.human_target[rows]))
+        else:
+            human = (empty, torch.zeros(0, 6))
+        # R_reg: autonomous contexts when available, human contexts otherwise.
+        if r.n_td:
+            reg = _tensor(r.z[self.rng.integers(0, r.n_td, BATCH_ACTOR_Q)])
+        else:
+            reg = human[0]
+        return self.learner.actor_update(*value, *human, reg)
+
+    def learn(self) -> dict:
+        r, schedule, out = self.replay, self.learner.schedule, {}
+        if not schedule.critics_ready(r.n_td, len(r.episodes)):
+            if len(r.human_z):
+                for _ in range(self.config.imitation_updates):
+                    out = self._actor_step(use_value=False)
+                self.counters["imitation_updates"] += self.config.imitation_updates
+            return out
+        while True:
+            step = schedule.next_step(r.n_td, len(r.episodes))
+            if step == "pause":
+                break
+            if step in ("warmup", "critic"):
+                result = self.learner.critic_update(self._sample(BATCH_TD))
+                schedule.record(step, result is not None)
+                if result is None:
+                    self.counters["deferred"] += 1
+                    break  # an empty B_TD defers the rest (R27)
+                self.counters["critic_updates"] += 1
+                out.update(result)
+            else:
+                out.update(self._actor_step(use_value=True))
+                schedule.record("actor", True)
+        return out
+
+    # -- checkpoints ------------------------------------------------------------------------
+    def checkpoint(self) -> Path:
+        root = self.out / CHECKPOINTS
+        root.mkdir(parents=True, exist_ok=True)
+        name = f"cycle_{self.learner.schedule.cycles_done:07d}_ep_{self.counters['episodes']:05d}"
+        tmp = root / f".{name}.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir()
+        learner = self.learner
+        torch.save({"actor": learner.actor.state_dict(),
+                    "critics": learner.critics.state_dict(),
+                    "target_actor": learner.target_actor.state_dict(),
+                    "target_critics": learner.target_critics.state_dict(),
+                    "actor_optimizer": learner.actor_optimizer.state_dict(),
+                    "critic_optimizer": learner.critic_optimizer.state_dict(),
+                    "schedule": learner.schedule.state_dict(), "counters": self.counters,
+                    "rng": self.rng.bit_generator.state}, tmp / "state.pt")
+        (tmp / "config.json").write_text(json.dumps(asdict(self.config), indent=2))
+        with open(tmp / "state.pt", "rb") as handle:
+            os.fsync(handle.fileno())
+        target = root / name
+        shutil.rmtree(target, ignore_errors=True)
+        os.replace(tmp, target)
+        from forcerft_drake.outputs import write_atomic
+
+        write_atomic(root / "latest", name)
+        self.counters["cycles_at_last_checkpoint"] = learner.schedule.cycles_done
+        return target
+
+    def _restore(self) -> None:
+        marker = self.out / CHECKPOINTS / "latest"
+        if not marker.is_file():
+            raise ForceRFTError(f"{self.out}: nothing to resume (no checkpoint)")
+        path = self.out / CHECKPOINTS / marker.read_text().strip()
+        saved = json.loads((path / "config.json").read_text())
+        if saved != asdict(self.config):
+            raise ForceRFTError(f"{self.out}: --resume with a different configuration")
+        state = torch.load(path / "state.pt", weights_only=False)
+        learner = self.learner
+        learner.actor.load_state_dict(state["actor"])
+        learner.critics.load_state_dict(state["critics"])
+        learner.target_actor.load_state_dict(state["target_actor"])
+        learner.target_critics.load_state_dict(state["target_critics"])
+        learner.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        learner.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        learner.schedule.load_state_dict(state["schedule"])
+        self.counters = dict(state["counters"])
+        self.rng.bit_generator.state = state["rng"]
+        # Records of episodes after the checkpoint are not part of its state: set aside.
+        for record in sorted((self.out / RECORDS).glob("episode_*.mcap*")):
+            index = int(record.name.split("_")[1].split(".")[0])
+            if index >= self.counters["episodes"]:
+                record.rename(record.with_name(record.name + ".after_checkpoint"))
+
+
+def simulated_runner(task_name: str, prior_path=None):
+    """Episodes on the simulated station: the force prior with the residual actor, the
+    task's scripted operator behind the HumanArbiter, an MCAP record each (R30)."""
+    from forcerft_drake.episode import run_episode
+    from forcerft_drake.tasks import make_task
+
+    task = make_task(task_name)
+
+    def run(seed, actor_weights, record_path, input_mask):
+        result, _ = run_episode(task, seed, "force_prior", prior_path=prior_path,
+                                record_path=record_path, operator="scripted",
+                                actor_weights=actor_weights, input_mask=input_mask)
+        return result
+
+    return run

@@ -1,0 +1,92 @@
+"""The online loop (R20-R27, R30) with a synthetic episode runner that writes real MCAP
+records: imitation before the critics, the warm-up and allowance, checkpoints, determinism,
+and resuming after a crash from the last checkpoint."""
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import torch
+from test_replay_rules import decision
+from test_residual_actor import STATS
+
+from forcerft_drake.errors import ForceRFTError
+from forcerft_drake.records import write_record
+from forcerft_drake.rl.learner import WARMUP_UPDATES
+from forcerft_drake.rl.online import METRICS, OnlineConfig, OnlineRun
+
+
+@dataclass
+class Result:
+    success: bool
+    duration: float
+    takeovers: int
+
+
+class SyntheticRunner:
+    """90 autonomous decisions, a takeover of 10 human decisions, 20 more autonomous."""
+
+    def __init__(self, crash_at=None):
+        self.crash_at, self.calls = crash_at, 0
+
+    def __call__(self, seed, weights, record_path, mask):
+        self.calls += 1
+        if self.crash_at is not None and self.calls == self.crash_at:
+            raise RuntimeError("killed")
+        assert set(weights) == {"body.0.weight", "body.0.bias", "body.2.weight",
+                                "body.2.bias", "body.4.weight", "body.4.bias"}
+        rng = np.random.default_rng(seed)
+        segments = [0] * 90 + [1] * 10 + [2] * 20
+        decisions = []
+        for i, seg in enumerate(segments):
+            d = decision(i, seg, "human" if seg == 1 else "autonomous", dx=0.001 * i)
+            d["w"] = list(rng.normal(0, 1, 6))
+            decisions.append(d)
+        success = bool(seed % 2)
+        causes = ["takeover", "release", "success" if success else "timeout"]
+        segs = [{"t": 0.0, "ended": k, "started": k + 1, "cause": c, "last_decision": -1}
+                for k, c in enumerate(causes)]
+        write_record(record_path, decisions, segs, {
+            "t": 12.0, "detector_success": success, "operator_success": success,
+            "terminal": causes[-1], "details": {}})
+        return Result(success, 12.0, 1)
+
+
+def _config(**kw):
+    return OnlineConfig(task="plug_insertion", budget_minutes=12 * 14 / 60,
+                        imitation_updates=5, checkpoint_every=40, **kw)
+
+
+def test_r27_schedule_in_the_loop(tmp_path):
+    run = OnlineRun(_config(), tmp_path / "run", STATS, SyntheticRunner())
+    run.run()
+    schedule = run.learner.schedule
+    assert run.counters["episodes"] == 14 and run.replay.n_td == 14 * 110  # 90 + 20
+    # Episodes 1-9 (< 1000 TD transitions): imitation only; then warm-up and cycles.
+    assert run.counters["imitation_updates"] == 9 * 5
+    assert schedule.warmup_done == WARMUP_UPDATES
+    assert schedule.cycles_done == schedule.allowance(run.replay.n_td)
+    assert (tmp_path / "run" / METRICS).read_text().count("\n") == 14
+    assert (tmp_path / "run" / "checkpoints" / "latest").is_file()
+
+
+def test_same_seed_same_weights_and_resume_after_a_crash(tmp_path):
+    straight = OnlineRun(_config(), tmp_path / "a", STATS, SyntheticRunner())
+    straight.run()
+    again = OnlineRun(_config(), tmp_path / "b", STATS, SyntheticRunner())
+    again.run()
+    for key, value in straight.learner.actor.state_dict().items():
+        assert torch.equal(value, again.learner.actor.state_dict()[key])
+
+    crashed = OnlineRun(_config(), tmp_path / "c", STATS, SyntheticRunner(crash_at=14))
+    with pytest.raises(RuntimeError, match="killed"):
+        crashed.run()
+    with pytest.raises(ForceRFTError, match="not empty"):
+        OnlineRun(_config(), tmp_path / "c", STATS, SyntheticRunner())
+    resumed = OnlineRun(_config(), tmp_path / "c", STATS, SyntheticRunner(), resume=True)
+    assert resumed.counters["episodes"] < 14  # from the last checkpoint
+    resumed.run()
+    assert resumed.counters["episodes"] == 14
+    assert resumed.learner.schedule.cycles_done == straight.learner.schedule.cycles_done
+    for key, value in straight.learner.actor.state_dict().items():
+        assert torch.equal(value, resumed.learner.actor.state_dict()[key])
