@@ -100,8 +100,8 @@ def decision_benchmark(decisions: int) -> None:
         times.append(time.perf_counter() - tick)
     times = np.array(times[200:]) * 1000
     print(f"ResidualActor + SafetyFilter per decision: median {np.median(times):.3f} ms, "
-          f"p99 {np.percentile(times, 99):.3f} ms over {decisions} decisions (HumanArbiter "
-          "not built yet)")
+          f"p99 {np.percentile(times, 99):.3f} ms over {decisions} decisions (the "
+          "HumanArbiter's forwarding, a few array copies, is not included)")
 
 
 def main() -> None:
