@@ -11,7 +11,16 @@ from forcerft_drake.controller import PRIOR_CONTROLLERS, PRIORS_DIR, default_pri
 from forcerft_drake.stations.sim_station import SimStation, StationConfig
 from forcerft_drake.tasks import TASKS, make_task
 
-CHECKPOINTS = [(task, kind) for task in sorted(TASKS) for kind in PRIOR_CONTROLLERS]
+CHECKPOINTS = [(task, kind) for task in sorted(TASKS) for kind in PRIOR_CONTROLLERS
+               if (default_prior(task, kind) / "model.safetensors").is_file()]
+
+
+def test_the_insertion_priors_are_shipped():
+    """The README's main command runs the plug force prior; ring-on-peg is shipped too (the
+    wiping priors are not trained yet, see the README)."""
+    shipped = set(CHECKPOINTS)
+    for task in ("plug_insertion", "ring_on_peg"):
+        assert {(task, kind) for kind in PRIOR_CONTROLLERS} <= shipped
 
 
 @pytest.mark.parametrize("task_name, kind", CHECKPOINTS)
