@@ -35,24 +35,38 @@ class AimAt:
         return np.tile(NORMALIZER.normalize(delta), (HORIZON, 1))
 
 
-def test_controller_executes_the_chunks_of_its_prior():
+def closed_loop(seed: int, offset, operator=None, record=None):
+    """The simulated plug station driven by a ForceRFTController on an AimAt prior that
+    aims ``offset`` (m) from the initial TCP position; optionally an operator behind the
+    arbiter and an EpisodeRecorder at ``record``. Returns (simulator, station, controller,
+    prior, recorder, init), initial state set."""
     from pydrake.systems.framework import DiagramBuilder
 
+    from forcerft_drake.episode import add_recorder
+
     task = make_task("plug_insertion")
-    init = task.sample_initial_state(2000)
-    target = np.r_[np.asarray(init.tcp_pose[:3]) + [0.02, -0.01, 0.03], init.tcp_pose[3:],
-                   init.gripper_command]
-    prior = AimAt(target)
+    init = task.sample_initial_state(seed)
+    prior = AimAt(np.r_[np.asarray(init.tcp_pose[:3]) + offset, init.tcp_pose[3:],
+                        init.gripper_command])
     builder = DiagramBuilder()
-    station = builder.AddSystem(SimStation(task, init, StationConfig()))
-    controller = builder.AddSystem(ForceRFTController(prior, init, 0.002))
+    config = StationConfig()
+    station = builder.AddSystem(SimStation(task, init, config))
+    controller = builder.AddSystem(ForceRFTController(prior, init, 0.002, operator=operator))
     for name in ("tcp_state", "wrench", "camera_ext", "camera_wrist"):
         builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
     for name in ("tcp_target", "gripper_target"):
         builder.Connect(controller.GetOutputPort(name), station.GetInputPort(name))
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
+    recorder = None
+    if record is not None:
+        recorder = add_recorder(builder, station, controller, record, {"seed": seed}, config)
+    simulator = Simulator(builder.Build())
     station.set_initial_state(simulator.get_mutable_context())
+    return simulator, station, controller, prior, recorder, init
+
+
+def test_controller_executes_the_chunks_of_its_prior():
+    simulator, station, controller, prior, _, _ = closed_loop(2000, [0.02, -0.01, 0.03])
+    target = prior.target
     simulator.AdvanceTo(1.5)
     context = simulator.get_context()
     s = station.GetOutputPort("tcp_state").Eval(station.GetMyContextFromRoot(context))
@@ -92,23 +106,9 @@ def test_wrong_checkpoints_are_refused(tmp_path):
 def test_actor_executes_exactly_the_decision_the_scheduler_stored():
     """Unrestricted updates (scheduler, prior) run before discrete ones (actor) at a tick:
     the actor must still execute the chunk and slot the scheduler counted (R9, R10)."""
-    from pydrake.systems.framework import DiagramBuilder
-
     from forcerft_drake.systems.residual_actor import split_decision
 
-    task = make_task("plug_insertion")
-    init = task.sample_initial_state(2003)
-    prior = AimAt(np.r_[np.asarray(init.tcp_pose[:3]) + [0.01, 0.0, 0.02], init.tcp_pose[3:],
-                        0.0])
-    builder = DiagramBuilder()
-    station = builder.AddSystem(SimStation(task, init, StationConfig()))
-    controller = builder.AddSystem(ForceRFTController(prior, init, 0.002))
-    for name in ("tcp_state", "wrench", "camera_ext", "camera_wrist"):
-        builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
-    for name in ("tcp_target", "gripper_target"):
-        builder.Connect(controller.GetOutputPort(name), station.GetInputPort(name))
-    simulator = Simulator(builder.Build())
-    station.set_initial_state(simulator.get_mutable_context())
+    simulator, _, controller, _, _, _ = closed_loop(2003, [0.01, 0.0, 0.02])
     scheduler = controller.GetSubsystemByName("chunk_scheduler")
     compared = 0
     for k in range(1, 16):

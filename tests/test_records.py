@@ -6,35 +6,16 @@ import shutil
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from test_prior_controller import NORMALIZER, AimAt
+from test_prior_controller import NORMALIZER, closed_loop
 
 from forcerft_drake.actions import reanchor
-from forcerft_drake.controller import ForceRFTController
-from forcerft_drake.episode import add_recorder
 from forcerft_drake.records import RecordError, read_episode, read_episodes
-from forcerft_drake.stations.sim_station import SimStation, StationConfig
 from forcerft_drake.systems.residual_actor import split_decision
-from forcerft_drake.tasks import make_task
 
 
 def _record(path, seconds=1.0):
-    task = make_task("plug_insertion")
-    init = task.sample_initial_state(2001)
-    target = np.r_[np.asarray(init.tcp_pose[:3]) + [0.0, 0.0, 0.03], init.tcp_pose[3:], 0.0]
-    prior = AimAt(target)
-    builder = DiagramBuilder()
-    config = StationConfig()
-    station = builder.AddSystem(SimStation(task, init, config))
-    controller = builder.AddSystem(ForceRFTController(prior, init, 0.002))
-    for name in ("tcp_state", "wrench", "camera_ext", "camera_wrist"):
-        builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
-    for name in ("tcp_target", "gripper_target"):
-        builder.Connect(controller.GetOutputPort(name), station.GetInputPort(name))
-    recorder = add_recorder(builder, station, controller, path, {"seed": 2001}, config)
-    simulator = Simulator(builder.Build())
-    station.set_initial_state(simulator.get_mutable_context())
+    simulator, _, controller, prior, recorder, _ = closed_loop(2001, [0.0, 0.0, 0.03],
+                                                               record=path)
     decisions = []
     actor = controller.actor
     for k in range(int(round(seconds / 0.1))):

@@ -3,38 +3,21 @@ controller with a HumanArbiter and a scripted operator window, written to MCAP, 
 and turned into replay - modes, segments and boundaries as expected."""
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
 from test_human_arbiter import WindowOperator
-from test_prior_controller import STATS, AimAt
+from test_prior_controller import STATS, closed_loop
 
-from forcerft_drake.controller import ForceRFTController
-from forcerft_drake.episode import add_recorder
 from forcerft_drake.records import read_episode
 from forcerft_drake.rl.replay import autonomous_transitions, human_corrections
-from forcerft_drake.stations.sim_station import SimStation, StationConfig
 from forcerft_drake.tasks import make_task
 
 
 def test_takeover_and_release_are_recorded_as_segments(tmp_path):
     task = make_task("plug_insertion")
     init = task.sample_initial_state(2002)
-    initial = np.r_[init.tcp_pose, init.gripper_command]
-    prior = AimAt(np.r_[np.asarray(init.tcp_pose[:3]) + [0.0, 0.0, 0.03], init.tcp_pose[3:],
-                        0.0])
-    builder = DiagramBuilder()
-    config = StationConfig()
-    station = builder.AddSystem(SimStation(task, init, config))
-    controller = builder.AddSystem(ForceRFTController(
-        prior, init, 0.002, operator=WindowOperator(initial, 0.5, 0.9)))
-    for name in ("tcp_state", "wrench", "camera_ext", "camera_wrist"):
-        builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
-    for name in ("tcp_target", "gripper_target"):
-        builder.Connect(controller.GetOutputPort(name), station.GetInputPort(name))
     path = tmp_path / "takeover.mcap"
-    recorder = add_recorder(builder, station, controller, path, {}, config)
-    simulator = Simulator(builder.Build())
-    station.set_initial_state(simulator.get_mutable_context())
+    operator = WindowOperator(np.r_[init.tcp_pose, init.gripper_command], 0.5, 0.9)
+    simulator, _, _, _, recorder, init = closed_loop(2002, [0.0, 0.0, 0.03], operator,
+                                                     record=path)
     simulator.AdvanceTo(1.5)
     recorder.finish(1.5, {"detector_success": False, "operator_success": False,
                           "terminal": "timeout", "details": {}})
