@@ -1,7 +1,11 @@
-# Scenario: ring_on_peg on the simulated FR3 station, driven by the scripted expert.
-# controller: expert (force feedback) | nominal (same waypoints, no force feedback) | idle
+# Scenario: ring_on_peg on the simulated FR3 station, driven by the shipped force prior.
+# controller: force_prior (the force-conditioned SmolVLA, models/priors/<task>/force_prior)
+#   | smolvla_sft (plain SmolVLA, same recipe without wrench input) | expert (scripted, force
+#   feedback) | nominal (same waypoints, no force feedback) | idle
 task: ring_on_peg
-controller: expert
+controller: force_prior
+# prior: path/to/checkpoint   # default: models/priors/<task>/<controller>
+prior_latency: 0.05         # s of simulated chunk inference time
 seed: 0
 station:
   time_step: 0.002          # s, plant and impedance-controller step
