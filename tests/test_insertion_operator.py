@@ -52,3 +52,11 @@ def test_no_progress_for_the_stall_time():
     assert _run(far, 5.95)[0] == 0
     takeover, _, cause, _ = _run(far, 6.05)
     assert takeover == 1 and cause == "stall"
+
+
+def test_going_down_beside_the_fixture_triggers_at_once():
+    beside = [0.5 + 0.03, 0.0, ENTRY + TIP - 0.005]  # 3 cm off, below the entry
+    assert _run(beside, 1.95)[0] == 0  # the grace period
+    takeover, target, cause, _ = _run(beside, 2.05)
+    assert takeover == 1 and cause == "beside"
+    assert target[2] > TCP[2] and target[0] == pytest.approx(TCP[0] - 0.002)

@@ -9,6 +9,9 @@ It takes over, after a grace period, a cool-down since the last release and at m
 - **excessive force:** the filtered force exceeds ``force_limit`` for ``force_time`` s;
 - **stuck on the rim:** the object's tip is within ``rim_band`` above the entry but more
   than ``rim_offset`` off the axis, for ``rim_time`` s;
+- **going down beside the fixture:** the tip is lower than ``low_band`` above the entry
+  while more than ``wide_offset`` off the axis. The object is about to be put down next to
+  the fixture, so it takes over at once;
 - **no progress:** the distance to the goal (lateral offset plus height above the goal
   depth) has not shrunk by ``progress_step`` for ``stall_time`` s.
 
@@ -32,7 +35,7 @@ from forcerft_drake.systems.operator_base import Operator
 
 # Memory slots.
 BEST, T_PROGRESS, FORCE_SINCE, RIM_SINCE, T_TAKEOVER, T_RELEASE, TAKEOVERS, CAUSE = range(8)
-CAUSES = {0: "none", 1: "force", 2: "rim", 3: "stall"}
+CAUSES = {0: "none", 1: "force", 2: "rim", 3: "stall", 4: "beside"}
 
 
 @dataclass(frozen=True)
@@ -45,6 +48,8 @@ class InsertionOperatorParams:
     rim_band: float = 0.006  # m above the entry
     rim_offset: float = 0.002  # m off the axis
     rim_time: float = 1.5  # s
+    low_band: float = 0.015  # m above the entry
+    wide_offset: float = 0.01  # m off the axis
     stall_time: float = 6.0  # s
     progress_step: float = 0.002  # m
     clearance: float = 0.008  # m above the entry while aligning
@@ -105,6 +110,8 @@ class InsertionOperator(Operator):
                 cause = 1
             elif memory[RIM_SINCE] >= 0 and t - memory[RIM_SINCE] >= p.rim_time:
                 cause = 2
+            elif height <= p.low_band and offset > p.wide_offset:
+                cause = 4
             elif t - memory[T_PROGRESS] >= p.stall_time:
                 cause = 3
             if not (allowed and cause):
