@@ -15,11 +15,10 @@ CHECKPOINTS = [(task, kind) for task in sorted(TASKS) for kind in PRIOR_CONTROLL
                if (default_prior(task, kind) / "model.safetensors").is_file()]
 
 
-def test_the_insertion_priors_are_shipped():
-    """The README's main command runs the plug force prior; ring-on-peg is shipped too (the
-    wiping priors are not trained yet, see the README)."""
+def test_every_task_has_both_priors():
+    """The README's main command runs the plug force prior; every task ships both priors."""
     shipped = set(CHECKPOINTS)
-    for task in ("plug_insertion", "ring_on_peg"):
+    for task in TASKS:
         assert {(task, kind) for kind in PRIOR_CONTROLLERS} <= shipped
 
 
