@@ -20,6 +20,7 @@ from forcerft_drake.actions import ActionNormalizer, relative, to_model
 from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.systems.chunk_schedule import F_MODEL, HORIZON
 
+# The feature names of demonstrations and of the prior's batches (factory.py uses these).
 IMAGE_KEYS = ("observation.images.ext", "observation.images.wrist")
 STATE_KEY, WRENCH_KEY, ACTION_KEY = "observation.state", "observation.wrench", "action"
 REQUIRED_SHAPES = {STATE_KEY: (7,), WRENCH_KEY: (6,), ACTION_KEY: (7,)}

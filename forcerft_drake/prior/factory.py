@@ -20,11 +20,9 @@ from safetensors.torch import load_model
 from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.prior.backbone import TINY_BACKBONE, backbone_geometry, resolve_backbone
 from forcerft_drake.prior.configuration_force_smolvla import WRENCH_KEY, ForceSmolVLAConfig
+from forcerft_drake.prior.demo_data import ACTION_KEY, IMAGE_KEYS, STATE_KEY
 from forcerft_drake.prior.modeling_force_smolvla import ForceSmolVLAPolicy
 
-IMAGE_KEYS = ("observation.images.ext", "observation.images.wrist")
-STATE_KEY = "observation.state"
-ACTION_KEY = "action"
 STATE_DIM, WRENCH_DIM, ACTION_DIM = 7, 6, 7  # R1, R3
 POLICY_CLASSES = {"smolvla": SmolVLAPolicy, "force_smolvla": ForceSmolVLAPolicy}
 CONFIG_FILE, WEIGHTS_FILE = "config.json", "model.safetensors"
