@@ -44,6 +44,22 @@ def _check_prior(task, controller: str, scenario) -> None:
         load_checked_prior(task, controller, scenario.station, scenario.prior)
 
 
+def _with_actor(args, scenario, controller):
+    """Apply ``--actor`` and load the residual actor once, so a bad checkpoint fails before
+    anything is written. Returns the scenario and (weights, input mask) or None."""
+    import dataclasses
+
+    actor = getattr(args, "actor", None) or scenario.actor
+    if actor is None:
+        return scenario, None
+    if controller != "force_prior":
+        raise ForceRFTError("--actor (a residual actor) runs on the force_prior controller only")
+    from forcerft_drake.rl.online import load_actor
+
+    loaded = load_actor(actor)
+    return dataclasses.replace(scenario, actor=str(Path(actor).resolve())), loaded
+
+
 def cmd_run(args) -> int:
     from forcerft_drake.episode import run_episode
     from forcerft_drake.outputs import fresh_directory, write_atomic
@@ -53,6 +69,7 @@ def cmd_run(args) -> int:
     seed = scenario.seed if args.seed is None else args.seed
     controller = args.controller or scenario.controller
     _check_prior(task, controller, scenario)
+    scenario, actor = _with_actor(args, scenario, controller)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}_seed{seed}_{stamp}"
     out = fresh_directory(out)
@@ -78,7 +95,9 @@ def cmd_run(args) -> int:
                                       progress, prior_path=scenario.prior,
                                       prior_latency=scenario.prior_latency,
                                       record_path=record,
-                                      operator=args.operator or scenario.operator)
+                                      operator=args.operator or scenario.operator,
+                                      actor_weights=actor[0] if actor else None,
+                                      input_mask=actor[1] if actor else "full")
     summary = result.to_dict()
     summary["scenario"] = scenario.name
     summary["instruction"] = task.instruction
@@ -123,6 +142,7 @@ def cmd_evaluate(args) -> int:
     scenario, task = _scenario_and_task(args.scenario)
     controller = args.controller or scenario.controller
     _check_prior(task, controller, scenario)
+    scenario, _ = _with_actor(args, scenario, controller)
     if args.episodes < 1:
         raise ForceRFTError("--episodes must be at least 1")
     out = fresh_file(Path(args.out))
@@ -130,7 +150,7 @@ def cmd_evaluate(args) -> int:
                                                   args.first_seed + args.episodes),
                       jobs=args.jobs, quiet=args.quiet)
     write_atomic(out, json.dumps(report, indent=2))
-    print(f"{task.name} / {controller}: {report['successes']}/{report['episodes']} "
+    print(f"{task.name} / {report['controller']}: {report['successes']}/{report['episodes']} "
           f"successes; wrote {out}")
     return 0
 
@@ -233,6 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--controller", choices=CONTROLLER_CHOICES,
                      help="override the scenario's controller")
     run.add_argument("--no-replay", action="store_true", help="skip the Meshcat replay")
+    run.add_argument("--actor", help="online checkpoint (or run directory): run ForceRFT, "
+                     "the force prior with this residual actor")
     run.add_argument("--operator", choices=["none", "scripted"],
                      help="the scripted corrective operator behind a HumanArbiter (prior "
                      "controllers; default: the scenario's)")
@@ -259,6 +281,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--controller", choices=CONTROLLER_CHOICES,
                     help="override the scenario's controller")
     ev.add_argument("--episodes", type=int, default=30)
+    ev.add_argument("--actor", help="online checkpoint (or run directory): evaluate ForceRFT, "
+                    "the force prior with this residual actor")
     ev.add_argument("--first-seed", type=int, default=1000)
     ev.add_argument("--jobs", type=int, default=1, help="parallel worker processes")
     ev.add_argument("--out", required=True, help="output JSON file, must not exist")

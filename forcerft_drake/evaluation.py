@@ -17,9 +17,15 @@ def _episode(args):
     from forcerft_drake.episode import run_episode
     from forcerft_drake.tasks import make_task
 
+    weights, mask = None, "full"
+    if scenario.actor is not None:
+        from forcerft_drake.rl.online import load_actor
+
+        weights, mask = load_actor(scenario.actor)
     result, _ = run_episode(make_task(scenario.task), seed, controller, scenario.station,
                             prior_path=scenario.prior, prior_latency=scenario.prior_latency,
-                            operator=scenario.operator)
+                            operator=scenario.operator, actor_weights=weights,
+                            input_mask=mask)
     return result.to_dict()
 
 
@@ -38,7 +44,8 @@ def evaluate(scenario, controller: str, seeds, jobs: int = 1, quiet: bool = Fals
                     bar.update(1)
     results.sort(key=lambda r: r["seed"])
     return {
-        "scenario": scenario.name, "task": scenario.task, "controller": controller,
+        "scenario": scenario.name, "task": scenario.task,
+        "controller": "forcerft" if scenario.actor else controller, "actor": scenario.actor,
         "episodes": len(results), "successes": sum(r["success"] for r in results),
         "protective_stops": sum(r["protective_stop"] for r in results),
         "timeouts": sum(r["timed_out"] for r in results),

@@ -27,6 +27,7 @@ class Scenario:
     prior: str | None = None  # checkpoint directory (default: the shipped one of the task)
     prior_latency: float | None = None  # s of simulated inference time
     operator: str = "none"  # none | scripted (the task's corrective operator, R30)
+    actor: str | None = None  # online checkpoint: ForceRFT's residual actor on the prior
 
 
 def _check_keys(section: str, data: dict, allowed: set[str]) -> None:
@@ -72,7 +73,7 @@ def load_scenario(path: str | Path) -> Scenario:
     if not isinstance(data, dict):
         raise ForceRFTError(f"{path}: expected a mapping at the top level")
     _check_keys(str(path), data, {"task", "controller", "seed", "station", "prior",
-                                  "prior_latency", "operator"})
+                                  "prior_latency", "operator", "actor"})
     if "task" not in data:
         raise ForceRFTError(f"{path}: missing required key 'task'")
     task = data["task"]
@@ -104,6 +105,14 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ForceRFTError(f"{path}: operator must be none or scripted, got {operator!r}")
     if operator == "scripted" and controller not in PRIOR_CONTROLLERS:
         raise ForceRFTError(f"{path}: the scripted operator needs a prior controller")
+    actor = data.get("actor")
+    if actor is not None:
+        if not isinstance(actor, str):
+            raise ForceRFTError(f"{path}: actor must be an online checkpoint directory path")
+        if controller != "force_prior":
+            raise ForceRFTError(f"{path}: actor (a residual actor) runs on the force_prior "
+                                "controller only")
+        actor = str((path.parent / actor).resolve()) if not Path(actor).is_absolute() else actor
     station = data.get("station") or {}
     if not isinstance(station, dict):
         raise ForceRFTError(f"{path}: 'station' must be a mapping")
@@ -127,4 +136,5 @@ def load_scenario(path: str | Path) -> Scenario:
     if config.camera_width < 8 or config.camera_height < 8:
         raise ForceRFTError(f"{path}: camera size must be at least 8x8")
     return Scenario(name=path.stem, task=task, controller=controller, seed=seed,
-                    station=config, prior=prior, prior_latency=latency, operator=operator)
+                    station=config, prior=prior, prior_latency=latency, operator=operator,
+                    actor=actor)

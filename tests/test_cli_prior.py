@@ -88,3 +88,17 @@ def test_controller_choices_are_the_scenario_controllers():
     from forcerft_drake.scenario import ALL_CONTROLLERS
 
     assert CONTROLLER_CHOICES == list(ALL_CONTROLLERS)
+
+
+def test_bad_actor_checkpoint(untrained, tmp_path, capsys):
+    """--actor: not an online checkpoint, or on a controller without a residual actor, is
+    one line and exit 2, and nothing is written."""
+    out = tmp_path / "eval.json"
+    scenario = _scenario(tmp_path, untrained / "force")
+    err = error_line(capsys, ["evaluate", scenario, "--episodes", "1", "--out", str(out),
+                              "--actor", str(tmp_path)])
+    assert "not an online checkpoint" in err
+    err = error_line(capsys, ["evaluate", _scenario(tmp_path, untrained / "sft", "smolvla_sft"),
+                              "--out", str(out), "--actor", str(tmp_path)])
+    assert "force_prior controller only" in err
+    assert not out.exists()

@@ -13,7 +13,7 @@ from test_residual_actor import STATS
 from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.records import write_record
 from forcerft_drake.rl.learner import WARMUP_UPDATES
-from forcerft_drake.rl.online import METRICS, OnlineConfig, OnlineRun
+from forcerft_drake.rl.online import METRICS, OnlineConfig, OnlineRun, load_actor
 
 
 @dataclass
@@ -68,6 +68,10 @@ def test_r27_schedule_in_the_loop(tmp_path):
     assert schedule.cycles_done == schedule.allowance(run.replay.n_td)
     assert (tmp_path / "run" / METRICS).read_text().count("\n") == 14
     assert (tmp_path / "run" / "checkpoints" / "latest").is_file()
+    weights, mask = load_actor(tmp_path / "run")  # what `forcerft evaluate --actor` runs
+    assert mask == "full"
+    for key, value in run.learner.actor.state_dict().items():
+        assert torch.equal(value, weights[key])
 
 
 def test_same_seed_same_weights_and_resume_after_a_crash(tmp_path):
@@ -88,5 +92,49 @@ def test_same_seed_same_weights_and_resume_after_a_crash(tmp_path):
     resumed.run()
     assert resumed.counters["episodes"] == 14
     assert resumed.learner.schedule.cycles_done == straight.learner.schedule.cycles_done
+    for key, value in straight.learner.actor.state_dict().items():
+        assert torch.equal(value, resumed.learner.actor.state_dict()[key])
+
+
+def test_kill_9_then_resume_continues_from_the_last_checkpoint(tmp_path):
+    """Fault test (issue 5): SIGKILL a running process after its first checkpoint; --resume
+    restores the checkpoint's counters and replay (the records it had, nothing written
+    later) and ends with the weights of an uninterrupted run."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    worker = Path(__file__).with_name("online_worker.py")
+    out = tmp_path / "killed"
+    process = subprocess.Popen([sys.executable, str(worker), str(out)])
+    latest = out / "checkpoints" / "latest"
+    deadline = time.monotonic() + 120
+    while not latest.is_file() or (out / METRICS).read_text().count("\n") < 7:
+        assert process.poll() is None and time.monotonic() < deadline
+        time.sleep(0.02)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    metrics = [json.loads(line) for line in (out / METRICS).read_text().splitlines()]
+    assert len(metrics) < 14  # killed mid-run
+
+    resumed = OnlineRun(_config(), out, STATS, SyntheticRunner(), resume=True)
+    saved = torch.load(out / "checkpoints" / latest.read_text().strip() / "state.pt",
+                       weights_only=False)
+    assert resumed.counters == saved["counters"]
+    episodes = resumed.counters["episodes"]
+    replay = resumed._load_replay()  # only the records the checkpoint had
+    assert replay.n_td == metrics[episodes - 1]["n_td"] == episodes * 110
+    assert len(list((out / "records").glob("*.mcap"))) == episodes
+    # A checkpoint interrupted while written stays a hidden .tmp that latest never names.
+    assert not latest.read_text().startswith(".")
+    resumed.run()
+
+    straight = OnlineRun(_config(), tmp_path / "straight", STATS, SyntheticRunner())
+    straight.run()
+    assert resumed.counters["episodes"] == 14
+    assert resumed.learner.schedule.state_dict() == straight.learner.schedule.state_dict()
     for key, value in straight.learner.actor.state_dict().items():
         assert torch.equal(value, resumed.learner.actor.state_dict()[key])

@@ -75,7 +75,9 @@ def test_r4_no_unsafe_command_is_ever_accepted(data):
         assert np.array_equal(accepted, previous)
         assert flags & (NONFINITE | JUMP)
     if outcome == ACCEPTED:
-        assert flags == 0 and np.array_equal(accepted, target)
+        # Pose bit for bit; the opening at most saturated onto the stroke.
+        assert flags == 0 and np.array_equal(accepted[:6], target[:6])
+        assert accepted[6] == np.clip(target[6], LIMITS.gripper_min, LIMITS.gripper_max)
     assert passes(target[:6], target[6], previous) == (flags == 0)
 
 
@@ -124,3 +126,19 @@ def test_filter_system_outputs_accepted_and_status_without_delay():
     assert filt.GetOutputPort("tcp_target").Eval(context)[0] == pytest.approx(HOME[0] + 0.06)
     # Position reached: only the gripper opening is still clamped.
     assert list(filt.GetOutputPort("status").Eval(context)) == [CLAMPED, GRIPPER]
+
+
+def test_gripper_saturation_is_clamped_without_a_flag():
+    """R4 / R22: a "closed" command regressed to -1 mm is saturated silently, so it passes
+    the checks; one beyond the saturation band is a flagged clamp and fails them."""
+    slightly = HOME.copy()
+    slightly[6] = LIMITS.gripper_min - 0.5 * LIMITS.gripper_saturation
+    acc, out, flags = filter_commands(slightly[:6], slightly[6], HOME)
+    assert out == ACCEPTED and flags == 0 and acc[6] == LIMITS.gripper_min
+    assert np.array_equal(acc[:6], slightly[:6]) and is_safe(acc, HOME)
+    assert passes(slightly[:6], slightly[6], HOME)
+    far = HOME.copy()
+    far[6] = LIMITS.gripper_min - 2 * LIMITS.gripper_saturation
+    acc, out, flags = filter_commands(far[:6], far[6], HOME)
+    assert out == CLAMPED and flags == GRIPPER and acc[6] == LIMITS.gripper_min
+    assert not passes(far[:6], far[6], HOME)

@@ -13,7 +13,7 @@ robot time (R30).
   joint cycles follow until the allowance floor(N_TD / 8) is spent, and training pauses until
   more data arrives. An empty B_TD defers the rest of the round (R27).
 
-**Checkpoints.** Every 500 joint cycles and at the end. They hold the networks, optimizers,
+**Checkpoints.** Every 500 joint cycles, every 5 episodes and at the end. They hold the networks, optimizers,
 schedule, counters, random generator and config. Each is written to a temporary directory
 and renamed, and ``latest`` is updated atomically. ``--resume`` continues from the newest,
 and the records already on disk are the replay.
@@ -52,6 +52,7 @@ class OnlineConfig:
     first_episode_seed: int = 5000  # disjoint from demonstrations (0+) and evaluation (1000+)
     imitation_updates: int = 50
     checkpoint_every: int = 500  # joint cycles (R30)
+    checkpoint_every_episodes: int = 5  # also, so that a crash early on loses little
 
 
 def _tensor(a) -> torch.Tensor:
@@ -120,7 +121,8 @@ class OnlineRun:
         with open(self.out / METRICS, "a") as handle:
             handle.write(json.dumps(metrics) + "\n")
         done = self.learner.schedule.cycles_done
-        if done - self.counters["cycles_at_last_checkpoint"] >= self.config.checkpoint_every:
+        if (done - self.counters["cycles_at_last_checkpoint"] >= self.config.checkpoint_every
+                or self.counters["episodes"] % self.config.checkpoint_every_episodes == 0):
             self.checkpoint()
         return metrics
 
@@ -243,6 +245,24 @@ class OnlineRun:
             index = int(record.name.split("_")[1].split(".")[0])
             if index >= self.counters["episodes"]:
                 record.rename(record.with_name(record.name + ".after_checkpoint"))
+
+
+def load_actor(path) -> tuple[dict, str]:
+    """The residual actor of an online checkpoint (or of a run directory's ``latest``) and
+    the input mask of its variant, for ``forcerft run/evaluate --actor``."""
+    path = Path(path)
+    if (path / CHECKPOINTS / "latest").is_file():
+        path = path / CHECKPOINTS / (path / CHECKPOINTS / "latest").read_text().strip()
+    if not (path / "state.pt").is_file() or not (path / "config.json").is_file():
+        raise ForceRFTError(f"{path}: not an online checkpoint (no state.pt and config.json)")
+    try:
+        variant = json.loads((path / "config.json").read_text())["variant"]
+        actor = torch.load(path / "state.pt", weights_only=False, map_location="cpu")["actor"]
+    except (OSError, ValueError, KeyError, RuntimeError) as error:
+        raise ForceRFTError(f"{path}: unreadable online checkpoint ({error})") from None
+    if variant not in VARIANTS:
+        raise ForceRFTError(f"{path}: unknown variant {variant!r}")
+    return actor, VARIANTS[variant]["mask"]
 
 
 def simulated_runner(task_name: str, prior_path=None):

@@ -15,7 +15,11 @@ commands (R22) and to current actor proposals (R25):
   meaningful target (pressing on a surface at the boundary).
 - orientation cone (tool axis more than ``cone_angle`` from straight down): **clamp** onto
   the cone by the smallest rotation. Keeps the wrist from flipping, keeps the yaw.
-- gripper limits: **clamp** the opening. The fingers stop at their limits anyway.
+- gripper limits: **clamp** the opening. The fingers stop at their limits anyway. An
+  opening at most ``gripper_saturation`` outside the stroke is clamped without a flag: a
+  regressed "closed" command comes out at -1 mm as often as at +1 mm, and counting that
+  saturation as a modification would fail R22/R25's checks on half of all decisions for
+  something the residual cannot change (it never moves the gripper, R17).
 
 ``passes`` (every check satisfied with no modification) is the test of R22 and R25. The
 filter outputs what it accepted and a status ``[outcome, flags]`` (outcome 0 accepted as
@@ -60,6 +64,7 @@ class SafetyLimits:
     cone_angle: float = 0.45  # rad between the tool z axis and straight down
     gripper_min: float = 0.0  # m
     gripper_max: float = 0.085  # m (2F-85 stroke)
+    gripper_saturation: float = 0.002  # m outside the stroke clamped without a flag
     max_translation_step: float = 0.03  # m per decision (0.3 m/s at 10 Hz)
     max_rotation_step: float = 0.2  # rad per decision
     reject_translation: float = 0.15  # m from the last accepted target
@@ -166,12 +171,15 @@ def _filter_commands(target, gripper, previous, limits: SafetyLimits):
     R = _keep_rotation_step(R_prev, R, limits)
 
     width = np.clip(safe[..., 6], limits.gripper_min, limits.gripper_max)
-    flags |= np.where((width != safe[..., 6]) & ~rejected, GRIPPER, 0)
+    beyond = ((safe[..., 6] < limits.gripper_min - limits.gripper_saturation)
+              | (safe[..., 6] > limits.gripper_max + limits.gripper_saturation))
+    flags |= np.where(beyond & ~rejected, GRIPPER, 0)
 
     accepted = np.concatenate([position, matrix_to_rpy(R), width[..., None]], axis=-1)
     accepted = np.where(rejected[..., None], previous, accepted)
     # Unmodified commands pass through bit for bit (no re-wrapping of roll = pi).
-    accepted = np.where((flags == 0)[..., None], command, accepted)
+    unmodified = np.concatenate([command[..., :6], width[..., None]], axis=-1)
+    accepted = np.where((flags == 0)[..., None], unmodified, accepted)
     outcome = np.where(rejected, REJECTED, np.where(flags > 0, CLAMPED, ACCEPTED))
     return accepted, outcome, flags
 
