@@ -13,10 +13,10 @@ robot time (R30).
   joint cycles follow until the allowance floor(N_TD / 8) is spent, and training pauses until
   more data arrives. An empty B_TD defers the rest of the round (R27).
 
-**Checkpoints.** Every 500 joint cycles, every 5 episodes and at the end. They hold the networks, optimizers,
-schedule, counters, random generator and config. Each is written to a temporary directory
-and renamed, and ``latest`` is updated atomically. ``--resume`` continues from the newest,
-and the records already on disk are the replay.
+**Checkpoints.** Every 500 joint cycles, every 5 episodes and at the end. They hold the
+networks, optimizers, schedule, counters, random generator and config. Each is written to a
+temporary directory and renamed, and ``latest`` is updated atomically. ``--resume``
+continues from the newest, and the records already on disk are the replay.
 """
 
 from __future__ import annotations
