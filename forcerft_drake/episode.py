@@ -144,9 +144,9 @@ def build_episode(task: Task, init: InitialState, controller_kind: str,
             actor_weights, input_mask))
         for name in ("camera_ext", "camera_wrist"):
             builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
-        if controller.HasInputPort("held_object_pose"):  # the scripted operator's view
-            builder.Connect(station.GetOutputPort("held_object_pose"),
-                            controller.GetInputPort("held_object_pose"))
+        for name in ("held_object_pose", "ink"):  # the scripted operator's view
+            if controller.HasInputPort(name):
+                builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
     else:
         controller = builder.AddSystem(task.make_controller(controller_kind, init))
     controller.set_name(f"{controller_kind}_controller")
@@ -162,11 +162,13 @@ def build_episode(task: Task, init: InitialState, controller_kind: str,
             builder, station, controller, record_path,
             {"task": task.name, "controller": controller_kind, "seed": init.seed,
              "initial_state": init.to_dict()}, config)
-        controller.detector = task.make_detector(init)
+        controller.detector = task.make_detector(init, (config.camera_width,
+                                                        config.camera_height))
         if controller.detector is not None:
             builder.AddNamedSystem("reward_detector", controller.detector)
-            builder.Connect(station.GetOutputPort("tcp_state"),
-                            controller.detector.get_input_port())
+            for index in range(controller.detector.num_input_ports()):
+                port = controller.detector.get_input_port(index)
+                builder.Connect(station.GetOutputPort(port.get_name()), port)
     if add_systems is not None:
         add_systems(builder, station, controller)
     diagram = builder.Build()
@@ -233,13 +235,17 @@ def run_episode(task: Task, seed: int, controller_kind: str = "expert",
                     else "reset" if lost else "timeout")
         # The operator's annotation is the task's privileged success predicate; the frozen
         # detector sees only robot observations (R20). None: the task has no detector yet.
-        detector = None
+        detector, seen = None, {}
         if controller.detector is not None:
+            detector_context = controller.detector.GetMyContextFromRoot(context)
             detector = bool(controller.detector.get_output_port().Eval(
-                controller.detector.GetMyContextFromRoot(context))[0] > 0.5)
+                detector_context)[0] > 0.5)
+            if hasattr(controller.detector, "state"):  # what it based its verdict on
+                seen = controller.detector.state(detector_context)
         controller.recorder.finish(float(context.get_time()), {
             "detector_success": detector, "operator_success": bool(success),
-            "terminal": terminal, "details": task.task_state(station, context)})
+            "terminal": terminal, "details": task.task_state(station, context),
+            "detector": seen})
     takeovers = 0
     if getattr(controller, "operator", None) is not None:
         takeovers = controller.operator.takeovers(controller.operator.GetMyContextFromRoot(

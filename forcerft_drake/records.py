@@ -51,7 +51,9 @@ OUTCOME_SCHEMA = {
     "properties": {"t": {"type": "number"},
                    "detector_success": {"type": ["boolean", "null"]},
                    "operator_success": {"type": "boolean"}, "terminal": {"type": "string"},
-                   "details": {"type": "object"}},
+                   "details": {"type": "object"},
+                   # What the detector based its verdict on, where it reports it.
+                   "detector": {"type": "object"}},
 }
 # The Foxglove schemas (foxglove/schemas, JSON flavour), reduced to the fields written here.
 POSE_IN_FRAME_SCHEMA = {

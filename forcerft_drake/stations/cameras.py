@@ -50,3 +50,16 @@ def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> RigidTransform:
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     return RigidTransform(RotationMatrix(np.column_stack([x, y, z])), eye)
+
+
+def project(X_world_camera: RigidTransform, fov_y: float, width: int, height: int,
+            points) -> np.ndarray:
+    """Pixel coordinates (column, row) of world points (n, 3) in a camera with Drake's
+    CameraInfo(width, height, fov_y) intrinsics; NaN behind the camera."""
+    p = (X_world_camera.inverse() @ np.asarray(points, float).T).T
+    focal = height / 2 / np.tan(fov_y / 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = np.stack([focal * p[:, 0] / p[:, 2] + width / 2 - 0.5,
+                       focal * p[:, 1] / p[:, 2] + height / 2 - 0.5], axis=-1)
+    uv[p[:, 2] <= 0] = np.nan
+    return uv

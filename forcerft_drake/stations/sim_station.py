@@ -43,6 +43,12 @@ from forcerft_drake.tasks.base import InitialState, Task
 TOOL_BODIES = ["gripper_base", "left_finger", "right_finger"]
 
 
+
+# D435i-like, in front of and above the workspace, looking back at it. Calibrated
+# extrinsics a real cell has too: the wiping detector projects the board with them.
+EXTERNAL_CAMERA_POSE = look_at([1.05, 0.0, 0.55], [0.5, 0.0, 0.0])
+EXTERNAL_CAMERA_FOV = 1.0  # rad, vertical
+
 @dataclass
 class StationConfig:
     time_step: float = 0.002  # s; <= 2 ms keeps stiff plug contact from tunnelling (DESIGN)
@@ -143,8 +149,7 @@ class SimStation(Diagram):
         gripper_id = plant.GetBodyFrameIdOrThrow(plant.GetBodyByName("gripper_base").index())
         w, h = config.camera_width, config.camera_height
         mounts = {
-            # D435i-like, in front of and above the workspace, looking back at it.
-            "camera_ext": (world_id, look_at([1.05, 0.0, 0.55], [0.5, 0.0, 0.0]), 1.0),
+            "camera_ext": (world_id, EXTERNAL_CAMERA_POSE, EXTERNAL_CAMERA_FOV),
             # D405-like, on the gripper body, looking along the fingers.
             "camera_wrist": (gripper_id, RigidTransform(
                 RotationMatrix.MakeXRotation(-0.45), [0.0, -0.07, 0.095]), 1.4),

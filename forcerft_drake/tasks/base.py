@@ -98,9 +98,11 @@ class Task(ABC):
         for changes a system may not make itself, such as removing wiped-off geometry."""
         return None
 
-    def make_detector(self, init: InitialState):
-        """The frozen reward detector (R20): a system with input ``tcp_state`` and output
-        ``success``, seeing only what a real robot has; None if the task has none yet."""
+    def make_detector(self, init: InitialState, image_size=(128, 128)):
+        """The frozen reward detector (R20): a system whose inputs are station outputs of
+        the same names (``tcp_state``, ``wrench``, ``camera_ext``: what a real robot has,
+        images of ``image_size``) and whose output is ``success``; None if the task has
+        none."""
         return None
 
     def make_operator(self, init: InitialState):

@@ -88,7 +88,7 @@ class PlugInsertion(Task):
         return make_insertion_operator(init, (x, y, yaw), symmetry=4,
                                        tip_below_origin=PLUG[2] / 2)
 
-    def make_detector(self, init: InitialState):
+    def make_detector(self, init: InitialState, image_size=(128, 128)):
         from forcerft_drake.tasks.insertion_detector import InsertionDetector
 
         return InsertionDetector(init, RELEASED_WIDTH)

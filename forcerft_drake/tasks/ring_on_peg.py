@@ -88,7 +88,7 @@ class RingOnPeg(Task):
         return make_insertion_operator(init, (x, y, 0.0), symmetry=0,
                                        tip_below_origin=RING_HEIGHT / 2)
 
-    def make_detector(self, init: InitialState):
+    def make_detector(self, init: InitialState, image_size=(128, 128)):
         from forcerft_drake.tasks.insertion_detector import InsertionDetector
 
         return InsertionDetector(init, RELEASED_WIDTH)

@@ -8,7 +8,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.parsing import Parser
 
 from forcerft_drake.model_files import ERASER, object_path
-from forcerft_drake.stations.kinematics import vector_to_pose
+from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
 from forcerft_drake.tasks.base import (
     IdleController,
     InitialState,
@@ -117,6 +117,18 @@ class Wiping(Task):
                     and state["felt_clearance"] > LIFTED_CLEARANCE
                     and state["tcp_speed"] < STOPPED_SPEED)
 
+    def make_operator(self, init: InitialState):
+        from forcerft_drake.tasks.wiping_operator import WipingOperator
+
+        return WipingOperator(np.r_[init.tcp_pose, init.gripper_command],
+                              EraserGrasp(init.params["grasp"]), init.params["strokes"],
+                              init.params["board"][2] + ERASER[2] / 2, init.tcp_pose[5])
+
+    def make_detector(self, init: InitialState, image_size=(128, 128)):
+        from forcerft_drake.tasks.wiping_detector import WipingDetector
+
+        return WipingDetector(init, image_size)
+
     def make_controller(self, kind: str, init: InitialState):
         if kind == "idle":
             return IdleController(init)
@@ -125,6 +137,22 @@ class Wiping(Task):
     def connect_controller(self, builder, station, controller) -> None:
         if isinstance(controller, WipingController):
             builder.Connect(station.GetOutputPort("ink"), controller.GetInputPort("ink"))
+
+
+class EraserGrasp:
+    """The eraser in the gripper: where its centre is for a TCP state, and the TCP pose that
+    puts the centre at a point with the eraser upright (the felt face is ERASER[2] / 2
+    below it)."""
+
+    def __init__(self, grasp: dict):
+        self.X_tcp_eraser = grasp_transform(grasp)
+
+    def tcp_for(self, felt_xyz, yaw: float) -> np.ndarray:
+        X = RigidTransform(RollPitchYaw(np.pi, 0, yaw), felt_xyz) @ self.X_tcp_eraser.inverse()
+        return pose_to_vector(X)
+
+    def felt_from_tcp(self, s) -> np.ndarray:
+        return (vector_to_pose(s[:6]) @ self.X_tcp_eraser).translation()
 
 
 class WipingController(ScriptedController):
@@ -138,18 +166,16 @@ class WipingController(ScriptedController):
         self.use_force = use_force
         self._ink = self.DeclareVectorInputPort(
             "ink", sum(len(s) for s in init.params["strokes"]))
-        self.X_tcp_eraser = grasp_transform(init.params["grasp"])
+        self.grasp = EraserGrasp(init.params["grasp"])
         self.strokes = [np.asarray(s) for s in init.params["strokes"]]
         self.yaw = init.tcp_pose[5]
         self.target_force = 12.0
 
-    def tcp_for(self, felt_xyz) -> RigidTransform:
-        """TCP pose that puts the felt centre at felt_xyz, eraser upright."""
-        return RigidTransform(RollPitchYaw(np.pi, 0, self.yaw), felt_xyz) @ \
-            self.X_tcp_eraser.inverse()
+    def tcp_for(self, felt_xyz) -> np.ndarray:
+        return self.grasp.tcp_for(felt_xyz, self.yaw)
 
     def felt_from_tcp(self, s) -> np.ndarray:
-        return (vector_to_pose(s[:6]) @ self.X_tcp_eraser).translation()
+        return self.grasp.felt_from_tcp(s)
 
     def _stroke_span(self, k):
         cells = self.strokes[k]
