@@ -34,6 +34,7 @@ no decision of delay, and a source whose outputs are state (the ResidualActor) f
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -115,10 +116,37 @@ def filter_commands(target, gripper, previous, limits: SafetyLimits = SafetyLimi
     openings, ``previous`` (..., 7) last accepted commands (finite). Returns
     ``(accepted (..., 7), outcome (...,), flags (...,))``."""
     with np.errstate(over="ignore", invalid="ignore"):  # huge inputs are rejected below
-        return _filter_commands(target, gripper, previous, limits)
+        return _assemble(_check(target, gripper, previous, limits), limits)
 
 
-def _filter_commands(target, gripper, previous, limits: SafetyLimits):
+def passes(target, gripper, previous, limits: SafetyLimits = SafetyLimits()) -> np.ndarray:
+    """Whether commands pass every check unmodified (R22, R25). Every flag is decided in
+    :func:`_check`, so the cone projection and the output assembly are skipped: the result
+    is ``filter_commands(...)[2] == 0`` by construction."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _check(target, gripper, previous, limits).flags == 0
+
+
+class _Checked(NamedTuple):
+    """What :func:`_check` decided, and the intermediates :func:`_assemble` continues from."""
+
+    command: np.ndarray
+    previous: np.ndarray
+    safe: np.ndarray
+    flags: np.ndarray
+    rejected: np.ndarray
+    position: np.ndarray
+    R_prev: np.ndarray
+    R: np.ndarray
+    tool_axis: np.ndarray
+    tilt: np.ndarray
+    tilted: np.ndarray
+
+
+def _check(target, gripper, previous, limits: SafetyLimits) -> _Checked:
+    """All the checks and their flags, in order. A later check sees the earlier clamps (the
+    box the step-limited position, the cone the step-limited rotation), so those clamps are
+    made here; the cone projection changes no flag and is left to :func:`_assemble`."""
     target = np.asarray(target, dtype=float)
     gripper = np.asarray(gripper, dtype=float)
     previous = np.asarray(previous, dtype=float)
@@ -158,35 +186,37 @@ def _filter_commands(target, gripper, previous, limits: SafetyLimits):
     flags |= np.where(outside & ~rejected, WORKSPACE, 0)
     position = np.clip(position, lower, upper)
 
-    # Orientation cone about straight down.
+    # Orientation cone about straight down (the flag; the projection is in _assemble).
     tool_axis = R[..., :, 2]
     tilt = np.arccos(np.clip(tool_axis @ DOWN, -1.0, 1.0))
     tilted = tilt > limits.cone_angle
     flags |= np.where(tilted & ~rejected, CONE, 0)
-    hinge = np.cross(tool_axis, DOWN)
-    hinge = np.where(np.linalg.norm(hinge, axis=-1, keepdims=True) > 1e-9, _unit(hinge),
-                     np.array([1.0, 0.0, 0.0]))  # pointing straight up: any horizontal hinge
-    back = axis_angle_matrix(hinge, np.maximum(tilt - limits.cone_angle, 0.0))
-    R = np.where(tilted[..., None, None], back @ R, R)
-    R = _keep_rotation_step(R_prev, R, limits)
 
-    width = np.clip(safe[..., 6], limits.gripper_min, limits.gripper_max)
+    # Gripper limits (the flag; the clamp is in _assemble).
     beyond = ((safe[..., 6] < limits.gripper_min - limits.gripper_saturation)
               | (safe[..., 6] > limits.gripper_max + limits.gripper_saturation))
     flags |= np.where(beyond & ~rejected, GRIPPER, 0)
+    return _Checked(command, previous, safe, flags, rejected, position, R_prev, R, tool_axis,
+                    tilt, tilted)
 
-    accepted = np.concatenate([position, matrix_to_rpy(R), width[..., None]], axis=-1)
-    accepted = np.where(rejected[..., None], previous, accepted)
+
+def _assemble(c: _Checked, limits: SafetyLimits):
+    """The cone projection, the rotation-step repair, the gripper clamp and the output."""
+    hinge = np.cross(c.tool_axis, DOWN)
+    hinge = np.where(np.linalg.norm(hinge, axis=-1, keepdims=True) > 1e-9, _unit(hinge),
+                     np.array([1.0, 0.0, 0.0]))  # pointing straight up: any horizontal hinge
+    back = axis_angle_matrix(hinge, np.maximum(c.tilt - limits.cone_angle, 0.0))
+    R = np.where(c.tilted[..., None, None], back @ c.R, c.R)
+    R = _keep_rotation_step(c.R_prev, R, limits)
+
+    width = np.clip(c.safe[..., 6], limits.gripper_min, limits.gripper_max)
+    accepted = np.concatenate([c.position, matrix_to_rpy(R), width[..., None]], axis=-1)
+    accepted = np.where(c.rejected[..., None], c.previous, accepted)
     # Unmodified commands pass through bit for bit (no re-wrapping of roll = pi).
-    unmodified = np.concatenate([command[..., :6], width[..., None]], axis=-1)
-    accepted = np.where((flags == 0)[..., None], unmodified, accepted)
-    outcome = np.where(rejected, REJECTED, np.where(flags > 0, CLAMPED, ACCEPTED))
-    return accepted, outcome, flags
-
-
-def passes(target, gripper, previous, limits: SafetyLimits = SafetyLimits()) -> np.ndarray:
-    """Whether commands pass every check unmodified (R22, R25)."""
-    return filter_commands(target, gripper, previous, limits)[2] == 0
+    unmodified = np.concatenate([c.command[..., :6], width[..., None]], axis=-1)
+    accepted = np.where((c.flags == 0)[..., None], unmodified, accepted)
+    outcome = np.where(c.rejected, REJECTED, np.where(c.flags > 0, CLAMPED, ACCEPTED))
+    return accepted, outcome, c.flags
 
 
 def is_safe(command, previous, limits: SafetyLimits = SafetyLimits(), tol=1e-9) -> np.ndarray:
