@@ -1,8 +1,10 @@
 """Replay and learner rules on hand-built record streams (R20-R27): beta, eligibility and
 N_TD around takeovers and releases; boundaries without successors; per-batch filtering;
 deferral on an empty B_TD; the allowance arithmetic; human transitions never reach a critic;
-lambda_Q = 0 removes only the value term; zero residual-input weights at initialization."""
+lambda_Q = 0 removes only the value term; zero residual-input weights at initialization; the
+batched critic update and actor loss equal a row-by-row reference."""
 
+import copy
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +12,7 @@ import pytest
 import torch
 from test_residual_actor import STATE, STATS
 
+from forcerft_drake.actions import compose_proposal
 from forcerft_drake.records import EpisodeRecord
 from forcerft_drake.rl.learner import (
     WARMUP_UPDATES,
@@ -17,11 +20,12 @@ from forcerft_drake.rl.learner import (
     Critic,
     Learner,
     Schedule,
+    target_actions,
     td_filter,
     td_target,
 )
 from forcerft_drake.rl.replay import build_replay
-from forcerft_drake.systems.safety_filter import REJECTED
+from forcerft_drake.systems.safety_filter import REJECTED, filter_commands
 
 C_RES = 0.05
 
@@ -111,7 +115,8 @@ def test_r23_boundary_target_is_the_reward_and_successors_are_discounted():
             calls.append(len(xi))
             return torch.full((len(xi),), 2.0)
 
-    y = td_target(batch, learner.target_actor, [Spy(), Spy()])
+    y = td_target(batch.reward, batch.beta, batch.next_xi,
+                  target_actions(batch, learner.target_actor), [Spy(), Spy()])
     boundary = batch.beta == 0
     assert torch.equal(y[boundary], batch.reward[boundary])  # y = r, nothing evaluated
     assert calls == [int((~boundary).sum())] * 2
@@ -126,8 +131,9 @@ def test_r22_filtering_selects_rows_without_touching_beta_or_n_td():
     far = batch.next_s.copy()
     far[:, 0] += 1.0  # every successor command jumps: fails continuity
     batch.next_s[:] = far
-    keep = td_filter(batch, Learner(C_RES, STATS.action).target_actor, STATS.action,
-                     Learner(C_RES, STATS.action).limits)
+    learner = Learner(C_RES, STATS.action)
+    keep = td_filter(batch, target_actions(batch, learner.target_actor), STATS.action,
+                     learner.limits)
     assert list(keep) == list((beta_before == 0).numpy())  # only boundaries remain
     assert torch.equal(batch.beta, beta_before) and replay.n_td == 8
 
@@ -177,3 +183,117 @@ def test_r25_lambda_q_zero_removes_only_the_value_term():
     assert "L_V" in terms_q and "L_V" not in terms_0
     assert terms_q["L_H"] == pytest.approx(terms_0["L_H"])
     assert terms_q["L_R"] == pytest.approx(terms_0["L_R"])
+
+
+# -- the batched learner against a row-by-row reference (R22, R23, R25, R26) -----------------
+def _mixed_batch(n=24, seed=3):
+    """Boundaries (beta = 0), successors that pass R22 and successors outside the workspace
+    (y = 0.45 > 0.40), which fail it."""
+    rng = np.random.default_rng(seed)
+    t = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
+    s = np.c_[rng.uniform(0.4, 0.6, n), rng.uniform(-0.3, 0.3, n), rng.uniform(0.1, 0.5, n),
+              np.full(n, np.pi), np.zeros(n), rng.uniform(-0.3, 0.3, n), np.full(n, 0.02)]
+    s[::3, 1] = 0.45
+    beta = np.ones(n)
+    beta[::5] = 0.0
+    return Batch(t(rng.normal(0, 1, (n, 26))), t(rng.normal(0, 0.02, (n, 6))),
+                 t(rng.random(n)), t(beta), t(rng.normal(0, 1, (n, 26))),
+                 t(rng.normal(0, 1, (n, 25))), s, rng.normal(0, 0.3, (n, 6)), s[:, 6], s)
+
+
+def _trained_looking_learner():
+    """A learner whose networks all differ (online vs target, critic 0 vs 1) and whose critics
+    depend on the residual, so that any mixed-up row, network or critic shows."""
+    learner = Learner(C_RES, STATS.action, seed=2)
+    generator = torch.Generator().manual_seed(5)
+    with torch.no_grad():
+        for net in (learner.actor, learner.target_actor, *learner.critics,
+                    *learner.target_critics):
+            for p in net.parameters():
+                p.copy_(0.2 * torch.randn(p.shape, generator=generator))
+    return learner
+
+
+def _reference_passes(command, previous):
+    return filter_commands(command[:6], command[6], previous)[2] == 0
+
+
+def test_batched_critic_update_matches_a_row_by_row_reference():
+    learner, batch = _trained_looking_learner(), _mixed_batch()
+    critics = copy.deepcopy(learner.critics)
+    targets = copy.deepcopy(learner.target_critics)
+    # Reference, one row at a time: R22 keeps boundaries and passing successors, R23 target.
+    rows, y = [], []
+    with torch.no_grad():
+        for i in range(len(batch.reward)):
+            r, beta = batch.reward[i], batch.beta[i]
+            if beta == 0:
+                rows.append(i)
+                y.append(r)
+                continue
+            action = learner.target_actor(batch.next_z[i:i + 1])
+            command = compose_proposal(batch.next_b[i], action[0].double().numpy(),
+                                       batch.next_s[i], batch.next_gripper[i], STATS.action)
+            if _reference_passes(command, batch.accepted[i]):
+                q = [critic(batch.next_xi[i:i + 1], action)[0] for critic in targets]
+                rows.append(i)
+                y.append(r + 0.99 * beta * min(q))
+    y = torch.stack(y)
+    assert 0 < len(rows) < len(batch.reward) - int((batch.beta == 0).sum())  # some fail R22
+    keep, y_batched = learner.td_batch(batch)
+    assert list(np.flatnonzero(keep)) == rows
+    assert torch.allclose(y_batched, y, rtol=1e-5, atol=1e-6)
+    # Reference loss, plain (unfused) Adam step and (1 - rho) theta_bar + rho theta.
+    xi, delta = batch.xi[rows], batch.delta[rows]
+    loss = 0.5 * (((critics[0](xi, delta) - y) ** 2).mean()
+                  + ((critics[1](xi, delta) - y) ** 2).mean())
+    optimizer = torch.optim.Adam(critics.parameters(), lr=3e-4, foreach=False)
+    loss.backward()
+    optimizer.step()
+    result = learner.critic_update(batch)
+    assert result["b_td"] == len(rows)
+    assert result["critic_loss"] == pytest.approx(float(loss.detach()), rel=1e-5)
+    for p, ref in zip(learner.critics.parameters(), critics.parameters(), strict=True):
+        assert torch.allclose(p, ref, rtol=1e-5, atol=1e-7)
+    for p, old, new in zip(learner.target_critics.parameters(), targets.parameters(),
+                           critics.parameters(), strict=True):
+        assert torch.allclose(p, 0.995 * old + 0.005 * new, rtol=1e-5, atol=1e-7)
+
+
+def test_batched_actor_loss_matches_a_row_by_row_reference():
+    learner, batch = _trained_looking_learner(), _mixed_batch(seed=4)
+    generator = torch.Generator().manual_seed(6)
+    human_z = torch.randn(5, 25, generator=generator)
+    human_target = 0.05 * torch.randn(5, 6, generator=generator)
+    reg_z = torch.randn(7, 25, generator=generator)
+    q_z = batch.next_z
+    args = (batch.xi, q_z, batch.next_s, batch.next_b, batch.next_gripper, batch.accepted,
+            human_z, human_target, reg_z)
+    # Reference (R25): separate forwards, the value term over the passing rows only.
+    actor, critics = learner.actor, learner.critics
+    values = []
+    for i in range(len(q_z)):
+        proposal = actor(q_z[i:i + 1])
+        command = compose_proposal(batch.next_b[i], proposal[0].detach().double().numpy(),
+                                   batch.next_s[i], batch.next_gripper[i], STATS.action)
+        if _reference_passes(command, batch.accepted[i]):
+            values.append(torch.min(critics[0](batch.xi[i:i + 1], proposal),
+                                    critics[1](batch.xi[i:i + 1], proposal))[0])
+    assert 0 < len(values) < len(q_z)
+    terms = {"L_V": -torch.stack(values).mean(),
+             "L_H": ((actor(human_z) - human_target) ** 2).sum(-1).mean() / 6,
+             "L_R": (actor(reg_z) ** 2).sum(-1).mean() / 6}
+    loss = 0.1 * terms["L_V"] + 1.0 * terms["L_H"] + 0.1 * terms["L_R"]
+    reference = torch.autograd.grad(loss, list(actor.parameters()))
+    loss_batched, terms_batched = learner.actor_loss(*args)
+    assert float(loss_batched.detach()) == pytest.approx(float(loss.detach()), rel=1e-5)
+    assert terms_batched == pytest.approx({k: float(v.detach()) for k, v in terms.items()},
+                                          rel=1e-5)
+    gradient = torch.autograd.grad(loss_batched, list(actor.parameters()))
+    for g, ref in zip(gradient, reference, strict=True):
+        assert torch.allclose(g, ref, rtol=1e-4, atol=1e-7)
+    # The update itself moves the actor (and its target) only, never the critics (R26).
+    before = [p.clone() for p in critics.parameters()]
+    learner.actor_update(*args)
+    assert all(torch.equal(p, b) for p, b in zip(critics.parameters(), before, strict=True))
+    assert all(p.grad is None for p in critics.parameters())

@@ -41,9 +41,10 @@ class Critic(nn.Module):
 
 
 def soft_update(target: nn.Module, source: nn.Module, rho: float = RHO) -> None:
+    """theta_bar <- (1 - rho) theta_bar + rho theta (R26), as one fused lerp over all tensors
+    (theta_bar + rho (theta - theta_bar) is the same mixture)."""
     with torch.no_grad():
-        for t, s in zip(target.parameters(), source.parameters(), strict=True):
-            t.mul_(1 - rho).add_(rho * s)
+        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), rho)
 
 
 @dataclass
@@ -62,33 +63,39 @@ class Batch:
     accepted: np.ndarray
 
 
-def td_filter(batch: Batch, target_actor: ResidualPolicyNet, normalizer,
+def target_actions(batch: Batch, target_actor: ResidualPolicyNet) -> torch.Tensor:
+    """pi_bar(z') at the non-boundary rows (beta > 0), in batch order. Computed once per
+    critic update: the R22 checks and the R23 target use the same successor actions."""
+    with torch.no_grad():
+        return target_actor(batch.next_z[batch.beta > 0])
+
+
+def td_filter(batch: Batch, next_action: torch.Tensor, normalizer,
               limits: SafetyLimits) -> np.ndarray:
     """B_TD (R22): boundary records, plus non-boundary records whose target-policy command
     composed at the verified successor passes the recorded checks against the command
-    accepted at n. Changes neither beta nor eligibility: it only selects rows."""
-    keep = batch.beta.numpy() == 0
-    rows = np.flatnonzero(~keep)
+    accepted at n. ``next_action`` is :func:`target_actions`. Changes neither beta nor
+    eligibility: it only selects rows."""
+    live = batch.beta.numpy() > 0
+    keep = ~live  # boundary records (beta = 0)
+    rows = np.flatnonzero(live)
     if len(rows):
-        with torch.no_grad():
-            residual = target_actor(batch.next_z[rows]).double().numpy()
-        command = compose_proposal(batch.next_b[rows], residual, batch.next_s[rows],
-                                   batch.next_gripper[rows], normalizer)
+        command = compose_proposal(batch.next_b[rows], next_action.double().numpy(),
+                                   batch.next_s[rows], batch.next_gripper[rows], normalizer)
         keep[rows] = passes(command[:, :6], command[:, 6], batch.accepted[rows], limits)
     return keep
 
 
-def td_target(batch: Batch, target_actor, target_critics, gamma: float = GAMMA):
+def td_target(reward, beta, next_xi, next_action, target_critics, gamma: float = GAMMA):
     """y = r + gamma beta Qbar_min(xi', pi_bar(z')); y = r at a boundary, where no successor
-    is evaluated (R23)."""
-    y = batch.reward.clone()
-    live = batch.beta > 0
+    is evaluated (R23). ``next_action`` holds pi_bar(z') for the rows with beta > 0 only."""
+    y = reward.clone()
+    live = beta > 0
     if live.any():
         with torch.no_grad():
-            action = target_actor(batch.next_z[live])
-            q = torch.min(target_critics[0](batch.next_xi[live], action),
-                          target_critics[1](batch.next_xi[live], action))
-        y[live] = batch.reward[live] + gamma * batch.beta[live] * q
+            q = torch.min(target_critics[0](next_xi[live], next_action),
+                          target_critics[1](next_xi[live], next_action))
+        y[live] = reward[live] + gamma * beta[live] * q
     return y
 
 
@@ -146,22 +153,35 @@ class Learner:
         self.critics = nn.ModuleList([Critic(), Critic()])
         self.target_actor = copy.deepcopy(self.actor)
         self.target_critics = copy.deepcopy(self.critics)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=ACTOR_LR)
-        self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=CRITIC_LR)
+        # fused=True: the same Adam update, one kernel per tensor instead of a dozen ops.
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=ACTOR_LR,
+                                                fused=True)
+        self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=CRITIC_LR,
+                                                 fused=True)
         self.normalizer, self.limits, self.lambda_q = normalizer, limits, lambda_q
         self.schedule = Schedule()
 
     # -- critic ---------------------------------------------------------------------------
+    def td_batch(self, batch: Batch) -> tuple[np.ndarray, torch.Tensor]:
+        """B_TD (R22) as a row mask of ``batch`` and its targets y (R23), from a single
+        evaluation of the target actor at the successors."""
+        next_action = target_actions(batch, self.target_actor)
+        keep = td_filter(batch, next_action, self.normalizer, self.limits)
+        # Only the fields the target reads are indexed; the successor actions of the kept
+        # non-boundary rows are the kept entries among the beta > 0 rows.
+        kept = torch.from_numpy(keep)
+        y = td_target(batch.reward[kept], batch.beta[kept], batch.next_xi[kept],
+                      next_action[kept[batch.beta > 0]], self.target_critics)
+        return keep, y
+
     def critic_update(self, batch: Batch) -> dict | None:
         """One twin-critic update on B_TD; None when B_TD is empty (deferred, R27)."""
-        keep = td_filter(batch, self.target_actor, self.normalizer, self.limits)
+        keep, y = self.td_batch(batch)
         if not keep.any():
             return None
-        rows = torch.as_tensor(np.flatnonzero(keep))
-        sub = Batch(*(getattr(batch, f)[rows] if isinstance(getattr(batch, f), torch.Tensor)
-                      else getattr(batch, f)[rows.numpy()] for f in Batch.__dataclass_fields__))
-        y = td_target(sub, self.target_actor, self.target_critics)
-        q = [critic(sub.xi, sub.delta) for critic in self.critics]
+        kept = torch.from_numpy(keep)
+        xi, delta = batch.xi[kept], batch.delta[kept]
+        q = [critic(xi, delta) for critic in self.critics]
         loss = 0.5 * sum(((qk - y) ** 2).mean() for qk in q)
         self.critic_optimizer.zero_grad()
         loss.backward()
@@ -176,22 +196,29 @@ class Learner:
         """L_pi = lambda_Q L_V + lambda_H L_H + lambda_R L_R (R25)."""
         terms = {}
         loss = torch.zeros(())
-        if self.lambda_q > 0 and len(q_z):
-            proposal = self.actor(q_z)
+        # One actor forward over the value, human and regularization contexts (the rows are
+        # independent, so this equals three separate forwards), split back afterwards.
+        use_value = self.lambda_q > 0 and len(q_z) > 0
+        parts = [q_z if use_value else q_z[:0], human_z, reg_z]
+        sizes = [len(z) for z in parts]
+        if sum(sizes) == 0:
+            return loss, terms
+        proposal, human_out, reg_out = self.actor(torch.cat(parts)).split(sizes)
+        if use_value:
             command = compose_proposal(q_b, proposal.detach().double().numpy(), q_s,
                                        q_gripper, self.normalizer)
             ok = torch.as_tensor(passes(command[:, :6], command[:, 6], q_accepted,
                                         self.limits))
             if ok.any():
-                q = torch.min(self.critics[0](q_xi[ok], proposal[ok]),
-                              self.critics[1](q_xi[ok], proposal[ok]))
+                xi, action = q_xi[ok], proposal[ok]
+                q = torch.min(self.critics[0](xi, action), self.critics[1](xi, action))
                 terms["L_V"] = -q.mean()
                 loss = loss + self.lambda_q * terms["L_V"]
         if len(human_z):
-            terms["L_H"] = ((self.actor(human_z) - human_target) ** 2).sum(-1).mean() / 6
+            terms["L_H"] = ((human_out - human_target) ** 2).sum(-1).mean() / 6
             loss = loss + LAMBDA_H * terms["L_H"]
         if len(reg_z):
-            terms["L_R"] = (self.actor(reg_z) ** 2).sum(-1).mean() / 6
+            terms["L_R"] = (reg_out ** 2).sum(-1).mean() / 6
             loss = loss + LAMBDA_R * terms["L_R"]
         return loss, {k: float(v.detach()) for k, v in terms.items()}
 
@@ -199,7 +226,9 @@ class Learner:
         loss, terms = self.actor_loss(*args)
         if loss.requires_grad:
             self.actor_optimizer.zero_grad()
-            loss.backward()
+            # Only the actor trains here (R26): backpropagate into its parameters alone, so
+            # no critic weight gradients are computed (they would be discarded anyway).
+            loss.backward(inputs=list(self.actor.parameters()))
             self.actor_optimizer.step()
             soft_update(self.target_actor, self.actor)
         return terms
