@@ -111,7 +111,7 @@ class OnlineRun:
         self.replay = self._load_replay()
         losses = self.learn()
         metrics = {"episode": k, "seed": self.config.first_episode_seed + k,
-                   "success": bool(result.success), "takeovers": int(result.takeovers),
+                   "success": bool(result.success), "episode_takeovers": int(result.takeovers),
                    "duration": float(result.duration), "n_td": self.replay.n_td,
                    "admitted": len(self.replay.episodes), "human": len(self.replay.human_z),
                    "cycles": self.learner.schedule.cycles_done,

@@ -1,0 +1,102 @@
+"""Summarize a `forcerft online` run (issue 5): episodes, takeovers, N_TD, cycles, successes
+during collection, and how far the learned residual actor moved from zero.
+
+    .venv/bin/python scripts/online_report.py RUN_DIR [--plot FILE.png]
+
+Actor diagnostics, over the run's own replay: the mean |pi(z)| / c_res of the final actor on
+autonomous and on human contexts, the mean |delta_H~| / c_res of the projected human targets,
+the share of human targets at the bound, and L_H of the final actor against zero's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run", type=Path)
+    parser.add_argument("--plot", type=Path, help="write a PNG of the metrics")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    from forcerft_drake.actions import residual_bound
+    from forcerft_drake.controller import resolve_prior
+    from forcerft_drake.prior.demo_data import PriorStats
+    from forcerft_drake.records import read_episodes
+    from forcerft_drake.rl.networks import ResidualPolicyNet
+    from forcerft_drake.rl.online import METRICS, RECORDS, VARIANTS, load_actor
+    from forcerft_drake.rl.replay import build_replay
+
+    metrics_path = args.run / METRICS
+    if not metrics_path.is_file():
+        print(f"online_report: {metrics_path} not found", file=sys.stderr)
+        return 2
+    rows = [json.loads(line) for line in metrics_path.read_text().splitlines()]
+    last = rows[-1]
+    # "takeovers" is the running total; per episode it is "episode_takeovers" (older runs:
+    # the difference of the totals).
+    totals = [r["takeovers"] for r in rows]
+    per_episode = [r.get("episode_takeovers", t - p) for r, t, p in
+                   zip(rows, totals, [0, *totals[:-1]], strict=True)]
+    successes = sum(r["success"] for r in rows)
+    alone = sum(r["success"] and k == 0 for r, k in zip(rows, per_episode, strict=True))
+    print(f"episodes {len(rows)}, simulated {last['sim_seconds']:.0f} s, takeovers "
+          f"{totals[-1]} (per episode: median {np.median(per_episode):.0f}, max "
+          f"{max(per_episode)}; episodes with none: {per_episode.count(0)})")
+    print(f"completed {successes}/{len(rows)} (without a takeover: {alone})")
+    print(f"N_TD {last['n_td']} from {last['admitted']} admitted episodes, human corrections "
+          f"{last['human']}")
+    print(f"joint cycles {last['cycles']} of {last['allowed']} allowed, critic updates "
+          f"{last['critic_updates']} (warm-up included), imitation-only actor updates "
+          f"{last['imitation_updates']}, deferred {last['deferred']}")
+
+    config = json.loads(next((args.run / "checkpoints").glob("*/config.json")).read_text())
+    stats = PriorStats.load(resolve_prior(config["task"], "force_prior", None))
+    c_res = residual_bound(stats.action.std)
+    mask = VARIANTS[config["variant"]]["mask"]
+    weights, _ = load_actor(args.run)
+    actor = ResidualPolicyNet(c_res)
+    actor.load_state_dict(weights)
+    records, _ = read_episodes(sorted((args.run / RECORDS).glob("*.mcap")))
+    replay = build_replay(records, stats, c_res, mask)
+    with torch.no_grad():
+        auto = actor(torch.as_tensor(replay.z, dtype=torch.float32)).numpy()
+        human = actor(torch.as_tensor(replay.human_z, dtype=torch.float32)).numpy()
+    target = replay.human_target
+    print(f"c_res {c_res:.3f} (normalized units)")
+    print(f"final actor: mean |pi(z)|/c_res {np.abs(auto).mean() / c_res:.4f} (autonomous), "
+          f"{np.abs(human).mean() / c_res:.4f} (human contexts)")
+    print(f"human targets: mean |delta_H|/c_res {np.abs(target).mean() / c_res:.3f}, at the "
+          f"bound {np.mean(np.isclose(np.abs(target), c_res)):.0%}")
+    print(f"L_H: zero actor {np.mean(np.sum(target ** 2, -1)) / 6:.5f}, final actor "
+          f"{np.mean(np.sum((human - target) ** 2, -1)) / 6:.5f}")
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+        episodes = [r["episode"] for r in rows]
+        for ax, keys in zip(axes.flat, (("n_td", "allowed", "cycles"), ("takeovers", "human"),
+                                        ("critic_loss",), ("L_H", "L_V", "L_R")),
+                            strict=True):
+            for key in keys:
+                ax.plot(episodes, [r.get(key, np.nan) for r in rows], label=key)
+            ax.legend()
+        for ax in axes[1]:
+            ax.set_xlabel("episode")
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=100)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
