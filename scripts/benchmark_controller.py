@@ -9,6 +9,9 @@ per-decision cost of the ResidualActor + SafetyFilter.
 2. One decision as the systems compute it in the diagram (normalized z_n, the 2 x 256 actor
    with one torch thread, R17 composition, the filter on one command): median and p99 over
    ``--decisions`` decisions after a warm-up.
+3. The same three LeafSystems as the diagram runs them: ResidualActor -> HumanArbiter ->
+   SafetyFilter in a Diagram on fixed inputs, one Simulator advance per decision (Drake's
+   event dispatch and port evaluation included), autonomous and during a takeover.
 """
 
 from __future__ import annotations
@@ -104,6 +107,55 @@ def decision_benchmark(decisions: int) -> None:
           "HumanArbiter's forwarding, a few array copies, is not included)")
 
 
+def systems_benchmark(decisions: int, takeover: bool) -> None:
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from forcerft_drake.systems.human_arbiter import HumanArbiter
+    from forcerft_drake.systems.operator_base import OPERATOR_DECISION_SIZE
+    from forcerft_drake.systems.residual_actor import ResidualActor
+    from forcerft_drake.systems.safety_filter import SafetyFilter
+
+    torch.set_num_threads(1)
+    normalizer = ActionNormalizer(np.r_[np.zeros(6), 0.03], np.r_[[0.005] * 3, [0.02] * 3,
+                                                                 0.02])
+    stats = PriorStats(np.zeros(7), np.ones(7), np.zeros(6), np.ones(6), normalizer, "", "")
+    command = np.array([0.5, 0.0, 0.2, np.pi, 0.0, 0.0, 0.02])
+    builder = DiagramBuilder()
+    actor = builder.AddSystem(ResidualActor(stats, command, ResidualPolicyNet(0.05)))
+    arbiter = builder.AddSystem(HumanArbiter(normalizer, command))
+    safety = builder.AddSystem(SafetyFilter(command))
+    inputs = {(actor, "tcp_state"): command, (actor, "wrench"): np.full(6, 0.5),
+              (actor, "base_command"): np.full(6, 0.1), (actor, "base_gripper"): [0.0],
+              (actor, "selection"): [1.0, 3.0, 4.0],
+              (arbiter, "operator_takeover"): [float(takeover)],
+              (arbiter, "operator_target"): command + [0.002, 0, 0, 0, 0, 0, 0],
+              (arbiter, "operator_decision"): np.r_[1.0, 0.0, command, np.zeros(6)]}
+    assert len(inputs[(arbiter, "operator_decision")]) == OPERATOR_DECISION_SIZE
+    for (system, name), value in inputs.items():
+        source = builder.AddSystem(ConstantVectorSource(np.asarray(value, float)))
+        builder.Connect(source.get_output_port(), system.GetInputPort(name))
+    builder.Connect(arbiter.GetOutputPort("takeover"), actor.GetInputPort("takeover"))
+    for name in ("tcp_target", "gripper_target", "decision"):
+        builder.Connect(actor.GetOutputPort(name), arbiter.GetInputPort(f"actor_{name}"))
+    for name in ("tcp_target", "gripper_target"):
+        builder.Connect(arbiter.GetOutputPort(name), safety.GetInputPort(f"proposed_{name}"))
+    simulator = Simulator(builder.Build())
+    context = simulator.get_context()
+    times = []
+    for k in range(decisions + 200):
+        tick = time.perf_counter()
+        simulator.AdvanceTo(0.1 * k + 0.05)  # exactly one decision tick per advance
+        safety.GetOutputPort("tcp_target").Eval(safety.GetMyContextFromRoot(context))
+        times.append(time.perf_counter() - tick)
+    times = np.array(times[200:]) * 1000
+    mode = "during a takeover" if takeover else "autonomous"
+    print(f"ResidualActor + HumanArbiter + SafetyFilter systems per decision ({mode}): "
+          f"median {np.median(times):.3f} ms, p99 {np.percentile(times, 99):.3f} ms over "
+          f"{decisions} decisions (goal p99 <= 1 ms)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--proposals", type=int, default=1_000_000)
@@ -111,6 +163,8 @@ def main() -> None:
     args = parser.parse_args()
     filter_benchmark(args.proposals)
     decision_benchmark(args.decisions)
+    for takeover in (False, True):
+        systems_benchmark(args.decisions, takeover)
 
 
 if __name__ == "__main__":
