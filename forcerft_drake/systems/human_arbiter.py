@@ -56,16 +56,19 @@ class HumanArbiter(LeafSystem):
         initial = np.zeros(ARBITER_STATE_SIZE)
         initial[BASE] = initial[LAST_HUMAN] = np.asarray(initial_command, dtype=float)
         self._state = self.DeclareDiscreteState(initial)
+        # State and inputs only, not time (Drake's default), so the station's read at every
+        # plant step hits the cache between decisions.
+        depends = {self.xd_ticket(), self.all_input_ports_ticket()}
         self.DeclareVectorOutputPort("takeover", 1, lambda c, o: o.SetFromVector(
-            [float(self._in_takeover(c))]))
+            [float(self._in_takeover(c))]), depends)
         self.DeclareVectorOutputPort("tcp_target", 6, lambda c, o: o.SetFromVector(
-            self._command(c)[:6]))
+            self._command(c)[:6]), depends)
         self.DeclareVectorOutputPort("gripper_target", 1, lambda c, o: o.SetFromVector(
-            self._command(c)[6:]))
-        self.DeclareVectorOutputPort("arbiter", 2, self._calc_arbiter)
-        self.DeclareVectorOutputPort("human_base", 6, self._calc_human_base)
+            self._command(c)[6:]), depends)
+        self.DeclareVectorOutputPort("arbiter", 2, self._calc_arbiter, depends)
+        self.DeclareVectorOutputPort("human_base", 6, self._calc_human_base, depends)
         self.DeclareVectorOutputPort("base_target", 7, lambda c, o: o.SetFromVector(
-            c.get_discrete_state(self._state).value()[BASE]))
+            c.get_discrete_state(self._state).value()[BASE]), depends)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
 
     def _in_takeover(self, context) -> bool:

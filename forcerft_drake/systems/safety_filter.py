@@ -251,20 +251,24 @@ class SafetyFilter(LeafSystem):
         self._target_in = self.DeclareVectorInputPort("proposed_tcp_target", 6)
         self._gripper_in = self.DeclareVectorInputPort("proposed_gripper_target", 1)
         self._previous = self.DeclareDiscreteState(np.asarray(initial_command, dtype=float))
-        # One cached filter result per context; the three vector outputs read it.
+        # One cached filter result per context; the vector outputs read it. The outputs
+        # depend on the state and the inputs only, not on time (Drake's default): the
+        # station reads tcp_target at every 2 ms plant step, and with time as a
+        # prerequisite the filter ran 50 times per decision instead of once.
+        depends = {self.xd_ticket(), self.all_input_ports_ticket()}
         self._result = self.DeclareAbstractOutputPort(
             "filtered", lambda: AbstractValue.Make((np.zeros(7), 0, 0)),
-            lambda context, output: output.set_value(self._filter(context)))
+            lambda context, output: output.set_value(self._filter(context)), depends)
         self.DeclareVectorOutputPort("tcp_target", 6, lambda c, o: o.SetFromVector(
-            self._result.Eval(c)[0][:6]))
+            self._result.Eval(c)[0][:6]), depends)
         self.DeclareVectorOutputPort("gripper_target", 1, lambda c, o: o.SetFromVector(
-            self._result.Eval(c)[0][6:]))
+            self._result.Eval(c)[0][6:]), depends)
         self.DeclareVectorOutputPort("status", 2, lambda c, o: o.SetFromVector(
-            self._result.Eval(c)[1:]))
+            self._result.Eval(c)[1:]), depends)
         # 1 unless the proposal was rejected: what counts as a controller-accepted dispatch
         # for the chunk budget (R4, R10).
         self.DeclareVectorOutputPort("accepted", 1, lambda c, o: o.SetFromVector(
-            [float(self._result.Eval(c)[1] != REJECTED)]))
+            [float(self._result.Eval(c)[1] != REJECTED)]), depends)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._store)
 
     def _filter(self, context):
