@@ -69,6 +69,11 @@ def main() -> int:
         auto = actor(torch.as_tensor(replay.z, dtype=torch.float32)).numpy()
         human = actor(torch.as_tensor(replay.human_z, dtype=torch.float32)).numpy()
     target = replay.human_target
+    reasons = {}
+    for reason in replay.rejected.values():
+        reasons[reason] = reasons.get(reason, 0) + 1
+    print(f"not admitted to R_pol: {len(replay.rejected)} "
+          + ", ".join(f"{n} x {r}" for r, n in sorted(reasons.items())))
     print(f"c_res {c_res:.3f} (normalized units)")
     print(f"final actor: mean |pi(z)|/c_res {np.abs(auto).mean() / c_res:.4f} (autonomous), "
           f"{np.abs(human).mean() / c_res:.4f} (human contexts)")

@@ -142,3 +142,44 @@ def test_gripper_saturation_is_clamped_without_a_flag():
     acc, out, flags = filter_commands(far[:6], far[6], HOME)
     assert out == CLAMPED and flags == GRIPPER and acc[6] == LIMITS.gripper_min
     assert not passes(far[:6], far[6], HOME)
+
+
+def test_filter_runs_once_per_decision_not_at_every_plant_step():
+    """The station reads the accepted command at every 2 ms step; between decisions the
+    filter's result must come from the cache (its outputs do not depend on time)."""
+    from pydrake.systems.framework import LeafSystem
+
+    class Counting(SafetyFilter):
+        calls = 0
+
+        def _filter(self, context):
+            Counting.calls += 1
+            return super()._filter(context)
+
+    class PlantRateReader(LeafSystem):
+        def __init__(self):
+            super().__init__()
+            self.DeclareVectorInputPort("command", 6)
+            self.DeclarePeriodicPublishEvent(0.002, 0.0, self._read)
+
+        def _read(self, context):
+            self.get_input_port().Eval(context)
+
+    class DecisionState(LeafSystem):
+        """A command source like the ResidualActor: outputs that are discrete state.
+        (ConstantVectorSource's output depends on time, which defeats any cache.)"""
+
+        def __init__(self, value):
+            super().__init__()
+            self.DeclareStateOutputPort("y", self.DeclareDiscreteState(value))
+
+    builder = DiagramBuilder()
+    target = builder.AddSystem(DecisionState(HOME[:6]))
+    grip = builder.AddSystem(DecisionState(HOME[6:]))
+    filt = builder.AddSystem(Counting(HOME))
+    reader = builder.AddSystem(PlantRateReader())
+    builder.Connect(target.get_output_port(), filt.GetInputPort("proposed_tcp_target"))
+    builder.Connect(grip.get_output_port(), filt.GetInputPort("proposed_gripper_target"))
+    builder.Connect(filt.GetOutputPort("tcp_target"), reader.get_input_port())
+    Simulator(builder.Build()).AdvanceTo(1.0)  # 500 reads, 10 decisions
+    assert Counting.calls <= 2 * 11
