@@ -109,8 +109,7 @@ def decision_benchmark(decisions: int) -> None:
 
 def systems_benchmark(decisions: int, takeover: bool) -> None:
     from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantVectorSource
+    from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
     from forcerft_drake.systems.human_arbiter import HumanArbiter
     from forcerft_drake.systems.operator_base import OPERATOR_DECISION_SIZE
@@ -133,8 +132,17 @@ def systems_benchmark(decisions: int, takeover: bool) -> None:
               (arbiter, "operator_target"): command + [0.002, 0, 0, 0, 0, 0, 0],
               (arbiter, "operator_decision"): np.r_[1.0, 0.0, command, np.zeros(6)]}
     assert len(inputs[(arbiter, "operator_decision")]) == OPERATOR_DECISION_SIZE
+    class Held(LeafSystem):
+        """A fixed input that is state, as the operator's and the actor's outputs are in
+        the diagram. (A ConstantVectorSource's output depends on time, so everything
+        downstream would be recomputed at every advance.)"""
+
+        def __init__(self, value):
+            super().__init__()
+            self.DeclareStateOutputPort("y", self.DeclareDiscreteState(value))
+
     for (system, name), value in inputs.items():
-        source = builder.AddSystem(ConstantVectorSource(np.asarray(value, float)))
+        source = builder.AddSystem(Held(np.asarray(value, float)))
         builder.Connect(source.get_output_port(), system.GetInputPort(name))
     builder.Connect(arbiter.GetOutputPort("takeover"), actor.GetInputPort("takeover"))
     for name in ("tcp_target", "gripper_target", "decision"):
