@@ -19,6 +19,46 @@ import numpy as np
 import torch
 
 
+def critic_report(run: Path, replay, actor, c_res: float, samples: int = 2000) -> None:
+    """How much the final critics say about the residual: the per-sample gradient of the
+    value term (R25, lambda_Q = 0.1) at the actor's proposals against the imitation
+    term's, and how much Q_min changes across the residual's range on each axis."""
+    from forcerft_drake.rl.learner import LAMBDA_H, LAMBDA_Q, Critic
+    from forcerft_drake.rl.online import CHECKPOINTS
+
+    latest = run / CHECKPOINTS / (run / CHECKPOINTS / "latest").read_text().strip()
+    state = torch.load(latest / "state.pt", weights_only=False, map_location="cpu")
+    critics = torch.nn.ModuleList([Critic(), Critic()])
+    critics.load_state_dict(state["critics"])
+    if replay.n_td == 0 or len(replay.human_z) == 0:
+        return
+    rng = np.random.default_rng(0)
+    rows = rng.integers(0, replay.n_td, samples)
+    xi = torch.as_tensor(np.c_[replay.z[rows], replay.bg[rows]], dtype=torch.float32)
+    with torch.no_grad():
+        proposal = actor(torch.as_tensor(replay.z[rows], dtype=torch.float32))
+
+    def q_min(delta):
+        return torch.min(critics[0](xi, delta), critics[1](xi, delta))
+
+    delta = proposal.clone().requires_grad_(True)
+    (-LAMBDA_Q * q_min(delta)).sum().backward()
+    h = rng.integers(0, len(replay.human_z), samples)
+    with torch.no_grad():
+        human = actor(torch.as_tensor(replay.human_z[h], dtype=torch.float32))
+    imitation = LAMBDA_H * 2 / 6 * (human - torch.as_tensor(replay.human_target[h],
+                                                             dtype=torch.float32))
+    with torch.no_grad():
+        q = q_min(proposal)
+        spread = [float((q_min(proposal + c_res * e) - q_min(proposal - c_res * e)).abs()
+                        .mean()) for e in torch.eye(6)]
+    print(f"per-sample |dL/dpi|: value term median {delta.grad.norm(dim=1).median():.4f}, "
+          f"imitation median {imitation.norm(dim=1).median():.4f}")
+    print(f"Q_min over autonomous contexts: mean {q.mean():.4f}, std {q.std():.4f}; mean "
+          f"|Q(pi + c_res e_k) - Q(pi - c_res e_k)| per axis "
+          f"{' '.join(f'{v:.4f}' for v in spread)}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path)
@@ -81,6 +121,7 @@ def main() -> int:
           f"bound {np.mean(np.isclose(np.abs(target), c_res)):.0%}")
     print(f"L_H: zero actor {np.mean(np.sum(target ** 2, -1)) / 6:.5f}, final actor "
           f"{np.mean(np.sum((human - target) ** 2, -1)) / 6:.5f}")
+    critic_report(args.run, replay, actor, c_res)
     if args.plot:
         import matplotlib
 
