@@ -135,6 +135,8 @@ def test_kill_9_then_resume_continues_from_the_last_checkpoint(tmp_path):
     straight = OnlineRun(_config(), tmp_path / "straight", STATS, SyntheticRunner())
     straight.run()
     assert resumed.counters["episodes"] == 14
+    logged = [json.loads(line)["episode"] for line in (out / METRICS).read_text().splitlines()]
+    assert logged == list(range(14))  # each episode once, those after the checkpoint redone
     assert resumed.learner.schedule.state_dict() == straight.learner.schedule.state_dict()
     for key, value in straight.learner.actor.state_dict().items():
         assert torch.equal(value, resumed.learner.actor.state_dict()[key])

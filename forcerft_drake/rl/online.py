@@ -245,6 +245,23 @@ class OnlineRun:
             index = int(record.name.split("_")[1].split(".")[0])
             if index >= self.counters["episodes"]:
                 record.rename(record.with_name(record.name + ".after_checkpoint"))
+        # Likewise their metrics lines, so that each episode appears once after a resume.
+        metrics = self.out / METRICS
+        if metrics.is_file():
+            from forcerft_drake.outputs import write_atomic
+
+            lines = metrics.read_text().splitlines(keepends=True)
+            kept = [line for line in lines if _episode_of(line) < self.counters["episodes"]]
+            if len(kept) < len(lines):
+                write_atomic(metrics, "".join(kept))
+
+
+def _episode_of(metrics_line: str) -> float:
+    """The episode of a metrics line; inf for a line a kill cut short."""
+    try:
+        return json.loads(metrics_line)["episode"]
+    except (ValueError, KeyError):
+        return float("inf")
 
 
 def load_actor(path) -> tuple[dict, str]:
