@@ -20,7 +20,10 @@ run() { OMP_NUM_THREADS=1 .venv/bin/forcerft online --task plug_insertion --budg
 
 run --out "$work/A"
 run --out "$work/B"
-run --out "$work/K" &
+# exec: $! must be the forcerft process itself, not a subshell that kill -9 would leave
+# its child running behind.
+(exec env OMP_NUM_THREADS=1 .venv/bin/forcerft online --task plug_insertion \
+  --budget-minutes "$budget" --quiet --out "$work/K") &
 pid=$!
 until [ -f "$work/K/checkpoints/latest" ]; do
   kill -0 "$pid" 2>/dev/null || { echo "fault_test_online: K ended before its first checkpoint" >&2; exit 1; }

@@ -140,3 +140,13 @@ def test_kill_9_then_resume_continues_from_the_last_checkpoint(tmp_path):
     assert resumed.learner.schedule.state_dict() == straight.learner.schedule.state_dict()
     for key, value in straight.learner.actor.state_dict().items():
         assert torch.equal(value, resumed.learner.actor.state_dict()[key])
+
+
+def test_one_process_per_run_directory(tmp_path):
+    """A --resume while the run still goes on would interleave two writers' records and
+    checkpoints: it is refused; the lock goes when the run ends."""
+    first = OnlineRun(_config(), tmp_path / "run", STATS, SyntheticRunner())
+    with pytest.raises(ForceRFTError, match="in use by another online run"):
+        OnlineRun(_config(), tmp_path / "run", STATS, SyntheticRunner(), resume=True)
+    first.run()
+    OnlineRun(_config(), tmp_path / "run", STATS, SyntheticRunner(), resume=True)

@@ -81,23 +81,42 @@ class OnlineRun:
                          "imitation_updates": 0, "critic_updates": 0, "deferred": 0,
                          "cycles_at_last_checkpoint": 0}
         self.replay: Replay | None = None
-        if resume:
-            self._restore()
-        elif self.out.exists() and any(self.out.iterdir()):
+        if not resume and self.out.exists() and any(self.out.iterdir()):
             raise ForceRFTError(f"output directory {self.out} already exists and is not "
                                 "empty (use --resume to continue a run)")
+        self._lock = self._acquire_lock()
+        if resume:
+            self._restore()
         (self.out / RECORDS).mkdir(parents=True, exist_ok=True)
+
+    def _acquire_lock(self):
+        """One process per run directory: a second one (a --resume while the first still
+        runs) would interleave records and checkpoints. The kernel drops the lock when the
+        holder dies, kill -9 included; ``run`` releases it when it returns or raises."""
+        import fcntl
+
+        self.out.mkdir(parents=True, exist_ok=True)
+        handle = open(self.out / ".lock", "a")  # noqa: SIM115 - held for the run's life
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.close()
+            raise ForceRFTError(f"{self.out} is in use by another online run") from None
+        return handle
 
     # -- the loop ---------------------------------------------------------------------------
     def budget_left(self) -> float:
         return self.config.budget_minutes * 60.0 - self.counters["sim_seconds"]
 
     def run(self, progress=None) -> dict:
-        while self.budget_left() > 0:
-            metrics = self.episode()
-            if progress is not None:
-                progress(metrics)
-        self.checkpoint()
+        try:
+            while self.budget_left() > 0:
+                metrics = self.episode()
+                if progress is not None:
+                    progress(metrics)
+            self.checkpoint()
+        finally:
+            self._lock.close()
         return self.counters
 
     def episode(self) -> dict:
