@@ -19,11 +19,13 @@ import numpy as np
 import torch
 
 
-def critic_report(run: Path, replay, actor, c_res: float, samples: int = 2000) -> None:
+def critic_report(run: Path, replay, actor, c_res: float, lambda_q: float,
+                  samples: int = 2000) -> None:
     """How much the final critics say about the residual: the per-sample gradient of the
-    value term (R25, lambda_Q = 0.1) at the actor's proposals against the imitation
-    term's, and how much Q_min changes across the residual's range on each axis."""
-    from forcerft_drake.rl.learner import LAMBDA_H, LAMBDA_Q, Critic
+    value term (R25, the variant's lambda_Q; residual imitation has none) at the actor's
+    proposals against the imitation term's, and how much Q_min changes across the
+    residual's range on each axis."""
+    from forcerft_drake.rl.learner import LAMBDA_H, Critic
     from forcerft_drake.rl.online import CHECKPOINTS
 
     latest = run / CHECKPOINTS / (run / CHECKPOINTS / "latest").read_text().strip()
@@ -42,7 +44,7 @@ def critic_report(run: Path, replay, actor, c_res: float, samples: int = 2000) -
         return torch.min(critics[0](xi, delta), critics[1](xi, delta))
 
     delta = proposal.clone().requires_grad_(True)
-    (-LAMBDA_Q * q_min(delta)).sum().backward()
+    (-lambda_q * q_min(delta)).sum().backward()
     h = rng.integers(0, len(replay.human_z), samples)
     with torch.no_grad():
         human = actor(torch.as_tensor(replay.human_z[h], dtype=torch.float32))
@@ -52,8 +54,9 @@ def critic_report(run: Path, replay, actor, c_res: float, samples: int = 2000) -
         q = q_min(proposal)
         spread = [float((q_min(proposal + c_res * e) - q_min(proposal - c_res * e)).abs()
                         .mean()) for e in torch.eye(6)]
-    print(f"per-sample |dL/dpi|: value term median {delta.grad.norm(dim=1).median():.4f}, "
-          f"imitation median {imitation.norm(dim=1).median():.4f}")
+    print(f"per-sample |dL/dpi|: value term (lambda_Q = {lambda_q}) median "
+          f"{delta.grad.norm(dim=1).median():.4f}, imitation median "
+          f"{imitation.norm(dim=1).median():.4f}")
     print(f"Q_min over autonomous contexts: mean {q.mean():.4f}, std {q.std():.4f}; mean "
           f"|Q(pi + c_res e_k) - Q(pi - c_res e_k)| per axis "
           f"{' '.join(f'{v:.4f}' for v in spread)}")
@@ -121,7 +124,7 @@ def main() -> int:
           f"bound {np.mean(np.isclose(np.abs(target), c_res)):.0%}")
     print(f"L_H: zero actor {np.mean(np.sum(target ** 2, -1)) / 6:.5f}, final actor "
           f"{np.mean(np.sum((human - target) ** 2, -1)) / 6:.5f}")
-    critic_report(args.run, replay, actor, c_res)
+    critic_report(args.run, replay, actor, c_res, VARIANTS[config["variant"]]["lambda_q"])
     if args.plot:
         import matplotlib
 
