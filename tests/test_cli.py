@@ -37,6 +37,10 @@ def error_line(capsys, argv) -> str:
     ("task: plug_insertion\noperator: human\n", "operator must be none or scripted"),
     ("task: plug_insertion\ncontroller: expert\noperator: scripted\n",
      "needs a prior controller"),
+    ("task: plug_insertion\ncontroller: force_prior\nactor: [1]\n",
+     "actor must be an online checkpoint directory path"),
+    ("task: plug_insertion\ncontroller: smolvla_sft\nactor: runs/x\n",
+     "force_prior controller only"),
 ])
 def test_bad_scenarios_are_one_line_errors(tmp_path, capsys, content, message):
     scenario = tmp_path / "bad.yaml"
