@@ -9,7 +9,7 @@ from tqdm import tqdm
 
 
 def _episode(args):
-    scenario, controller, seed = args
+    scenario, controller, seed, actor = args
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
 
@@ -17,11 +17,7 @@ def _episode(args):
     from forcerft_drake.episode import run_episode
     from forcerft_drake.tasks import make_task
 
-    weights, mask = None, "full"
-    if scenario.actor is not None:
-        from forcerft_drake.rl.online import load_actor
-
-        weights, mask = load_actor(scenario.actor)
+    weights, mask = actor if actor is not None else (None, "full")
     result, _ = run_episode(make_task(scenario.task), seed, controller, scenario.station,
                             prior_path=scenario.prior, prior_latency=scenario.prior_latency,
                             operator=scenario.operator, actor_weights=weights,
@@ -30,7 +26,12 @@ def _episode(args):
 
 
 def evaluate(scenario, controller: str, seeds, jobs: int = 1, quiet: bool = False) -> dict:
-    work = [(scenario, controller, int(s)) for s in seeds]
+    actor = None  # (weights, input mask), loaded once for all episodes
+    if scenario.actor is not None:
+        from forcerft_drake.rl.online import load_actor
+
+        actor = load_actor(scenario.actor)
+    work = [(scenario, controller, int(s), actor) for s in seeds]
     results = []
     with tqdm(total=len(work), unit="episode", disable=quiet) as bar:
         if jobs <= 1:

@@ -139,6 +139,32 @@ class Wiping(Task):
             builder.Connect(station.GetOutputPort("ink"), controller.GetInputPort("ink"))
 
 
+def stroke_span(cells, margin: float = 0.03) -> tuple[np.ndarray, np.ndarray]:
+    """The two ends of a wiping pass over a stroke: its end cells extended by ``margin``."""
+    cells = np.asarray(cells, float)
+    start, end = cells[0], cells[-1]
+    direction = end - start
+    n = np.linalg.norm(direction)
+    direction = direction / n if n > 0 else np.array([1.0, 0.0])
+    return start - margin * direction, end + margin * direction
+
+
+def slide_toward(xy, goal, felt_xy, step: float = 0.005,
+                 max_lead: float = 0.015) -> tuple[np.ndarray, bool]:
+    """One decision of a wiping pass: the commanded felt position moves ``step`` toward
+    ``goal`` but leads the felt by at most ``max_lead`` (15 mm: enough impedance force to
+    keep the eraser sliding against ~4 N of friction, not so much that it lurches). Returns
+    the new command and whether the pass reached its goal."""
+    xy, goal, felt_xy = (np.asarray(v, float) for v in (xy, goal, felt_xy))
+    d = goal - xy
+    xy = xy + d * min(1.0, step / max(np.linalg.norm(d), 1e-9))
+    lead = xy - felt_xy
+    if np.linalg.norm(lead) > max_lead:
+        xy = felt_xy + lead * (max_lead / np.linalg.norm(lead))
+    arrived = np.linalg.norm(goal - xy) < 1e-6 and np.linalg.norm(goal - felt_xy) < 0.01
+    return xy, bool(arrived)
+
+
 class EraserGrasp:
     """The eraser in the gripper: where its centre is for a TCP state, and the TCP pose that
     puts the centre at a point with the eraser upright (the felt face is ERASER[2] / 2
@@ -178,13 +204,7 @@ class WipingController(ScriptedController):
         return self.grasp.felt_from_tcp(s)
 
     def _stroke_span(self, k):
-        cells = self.strokes[k]
-        start, end = cells[0], cells[-1]
-        direction = end - start
-        n = np.linalg.norm(direction)
-        direction = direction / n if n > 0 else np.array([1.0, 0.0])
-        margin = 0.03
-        return start - margin * direction, end + margin * direction
+        return stroke_span(self.strokes[k])
 
     def decide(self, t, s, w, memory, context):
         ink = self._ink.Eval(context)
@@ -216,17 +236,9 @@ class WipingController(ScriptedController):
             if self.use_force:  # integral force regulation on the press depth
                 memory["z"] += 2.0e-4 * float(np.clip(w[2] - self.target_force, -10, 10))
             goal = b if memory["leg"] == 1 else a
-            here = felt[:2]
-            # The command leads the felt by up to 15 mm: enough impedance force to keep the
-            # eraser sliding against ~4 N of friction.
-            xy = np.asarray(memory.get("xy", here))
-            d = goal - xy
-            xy = xy + d * min(1.0, 0.005 / max(np.linalg.norm(d), 1e-9))
-            lead = xy - here
-            if np.linalg.norm(lead) > 0.015:
-                xy = here + lead * (0.015 / np.linalg.norm(lead))
+            xy, arrived = slide_toward(memory.get("xy", felt[:2]), goal, felt[:2])
             memory["xy"] = list(xy)
-            if np.linalg.norm(goal - xy) < 1e-6 and np.linalg.norm(goal - here) < 0.01:
+            if arrived:
                 memory["leg"] *= -1
                 memory["passes"] += 1
                 stroke_ink = ink[offsets[k]:offsets[k + 1]]

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from forcerft_drake.systems.operator_base import Operator
+from forcerft_drake.tasks.wiping import slide_toward, stroke_span
 
 # Memory slots.
 (BEST, T_PROGRESS, FORCE_SINCE, CLEAN_SINCE, T_TAKEOVER, T_RELEASE, TAKEOVERS, CORRECTIONS,
@@ -80,12 +81,7 @@ class WipingOperator(Operator):
         self.grasp, self.board_z, self.yaw, self.params = grasp, board_z, yaw, params
 
     def _span(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        cells = self.strokes[k]
-        direction = cells[-1] - cells[0]
-        length = np.linalg.norm(direction)
-        direction = direction / length if length > 0 else np.array([1.0, 0.0])
-        margin = self.params.stroke_margin
-        return cells[0] - margin * direction, cells[-1] + margin * direction
+        return stroke_span(self.strokes[k], self.params.stroke_margin)
 
     def _stroke_ink(self, ink, k: int) -> np.ndarray:
         return ink[self._offsets[k]:self._offsets[k + 1]]
@@ -177,14 +173,9 @@ class WipingOperator(Operator):
         memory[Z] += p.press_gain * float(np.clip(w[2] - p.target_force, -10, 10))
         a, b = self._span(k)
         goal = b if memory[LEG] > 0 else a
-        xy = memory[[X, Y]]
-        d = goal - xy
-        xy = xy + d * min(1.0, p.wipe_step / max(np.linalg.norm(d), 1e-9))
-        lead = xy - felt[:2]
-        if np.linalg.norm(lead) > p.max_lead:  # keep the eraser sliding, not left behind
-            xy = felt[:2] + lead * (p.max_lead / np.linalg.norm(lead))
+        xy, arrived = slide_toward(memory[[X, Y]], goal, felt[:2], p.wipe_step, p.max_lead)
         memory[[X, Y]] = xy
-        if np.linalg.norm(goal - xy) < 1e-6 and np.linalg.norm(goal - felt[:2]) < 0.01:
+        if arrived:
             memory[LEG] *= -1
             memory[PASSES] += 1
             if not np.any(self._stroke_ink(ink, k) > 0) or memory[PASSES] >= p.max_passes:
