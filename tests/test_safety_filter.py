@@ -145,8 +145,9 @@ def test_gripper_saturation_is_clamped_without_a_flag():
 
 
 def test_filter_runs_once_per_decision_not_at_every_plant_step():
-    """The station reads the accepted command at every 2 ms step; between decisions the
-    filter's result must come from the cache (its outputs do not depend on time)."""
+    """R4 filter, once per decision: the station reads the accepted command at every 2 ms
+    step; between decisions the filter's result must come from the cache (its outputs do not
+    depend on time)."""
     from pydrake.systems.framework import LeafSystem
 
     class Counting(SafetyFilter):
