@@ -1,6 +1,7 @@
 """The coordinate maths of ForceRFT, in one place: relative actions (R3), the action
 normalizer N_a and its inverse, re-anchoring of chunk actions (R12), the residual bound
-c_res (R16) and the composition of a residual proposal (R17).
+c_res (R16), the composition of a residual proposal (R17) and the wrap-safe state input
+of the prior, the actor and the critics (R2, R13, R19).
 
 Vectors are numpy arrays with the last axis of size 7 = (x, y, z, roll, pitch, yaw, gripper)
 for states and absolute targets; arrays with leading batch axes work everywhere. Angles are
@@ -22,6 +23,11 @@ ACTION_SIZE = 7
 C_NORM = 0.1  # R16
 D_MAX_TRANSLATION = 1e-3  # m per translation axis (R16)
 D_MAX_ROTATION = float(np.deg2rad(0.5))  # rad per RPY axis (R16)
+
+
+# Every task holds its tool pointing down: roll pi, pitch 0, yaw 0. The measured roll therefore
+# sits at the +-pi seam, where a raw RPY input flips sign (its demonstration std is ~pi).
+TOOL_DOWN = np.array([0.0, 0.0, 0.0, np.pi, 0.0, 0.0, 0.0])
 
 
 def wrap_angle(angle):
@@ -49,6 +55,21 @@ def absolute(delta, state) -> np.ndarray:
     out[..., POSITION] = state[..., POSITION] + delta[..., POSITION]
     out[..., ROTATION] = wrap_angle(state[..., ROTATION] + delta[..., ROTATION])
     return out
+
+
+def state_input(state) -> np.ndarray:
+    """The wrap-safe state input (R2, R13, R19): ``state ⊖ TOOL_DOWN`` with R3's operator.
+
+    Position and gripper pass unchanged; RPY becomes the wrapped component-wise difference
+    from the tool-down orientation, so roll pi - eps and -pi + eps map to -eps and +eps
+    instead of to opposite signs. Near tool-down (pitch far from +-pi/2) it is smooth and
+    :func:`state_from_input` inverts it exactly."""
+    return relative(state, TOOL_DOWN)
+
+
+def state_from_input(features) -> np.ndarray:
+    """Inverse of :func:`state_input`."""
+    return absolute(features, TOOL_DOWN)
 
 
 @dataclass(frozen=True, eq=False)

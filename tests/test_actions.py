@@ -163,3 +163,51 @@ def test_rotation_helpers_round_trip():
     R = actions.axis_angle_matrix(axis, 0.7)
     assert actions.rotation_angle(R) == pytest.approx(0.7)
     assert np.allclose(R @ axis, axis)
+
+
+# -- the wrap-safe state input (R2, R13, R19) ---------------------------------------------------
+@st.composite
+def tool_down_states(draw):
+    """States near tool-down: roll on either side of the +-pi seam, as the tasks produce."""
+    roll = np.pi + draw(st.floats(-0.5, 0.5))
+    return np.array([draw(finite), draw(finite), draw(finite), actions.wrap_angle(roll),
+                     draw(st.floats(-0.5, 0.5)), draw(angle), draw(width)])
+
+
+@settings(max_examples=300)
+@given(st.floats(1e-9, 0.3), st.floats(-0.5, 0.5), st.floats(-3.0, 3.0))
+def test_state_input_is_continuous_across_the_roll_seam(eps, pitch, yaw):
+    above = actions.state_input([0.5, 0.0, 0.2, np.pi - eps, pitch, yaw, 0.02])
+    below = actions.state_input([0.5, 0.0, 0.2, -np.pi + eps, pitch, yaw, 0.02])
+    np.testing.assert_allclose(above[3], -eps, atol=1e-12)
+    np.testing.assert_allclose(below[3], eps, atol=1e-12)
+    np.testing.assert_allclose(above[[0, 1, 2, 4, 5, 6]], below[[0, 1, 2, 4, 5, 6]])
+
+
+@settings(max_examples=300)
+@given(tool_down_states())
+def test_state_input_round_trip(state):
+    back = actions.state_from_input(actions.state_input(state))
+    np.testing.assert_allclose(back[[0, 1, 2, 6]], state[[0, 1, 2, 6]], atol=1e-12)
+    assert same_angles(back[3:6], state[3:6])
+
+
+@settings(max_examples=200)
+@given(tool_down_states(), tool_down_states(), st.lists(finite, min_size=7, max_size=7),
+       normalizers())
+def test_r3_and_r12_round_trip_with_wrap_safe_states(s_req, s_n, raw_action, normalizer):
+    """The prior's inputs are wrap-safe but its actions stay R3's: a chunk action decoded at
+    the request state and re-anchored at a decision state lands on the same absolute
+    target, whichever side of the seam either state's roll is."""
+    action = np.clip(raw_action, -3.0, 3.0) * 0.1
+    target = actions.from_model(action, s_req, normalizer)
+    b_n, gripper = actions.reanchor(action, s_req, s_n, normalizer)
+    full = np.r_[b_n, (gripper - normalizer.mean[6]) / normalizer.std[6]]
+    again = actions.from_model(full, s_n, normalizer)
+    np.testing.assert_allclose(again[:3], target[:3], atol=1e-9)
+    assert same_angles(again[3:6], target[3:6], atol=1e-9)
+    # The same decision state seen through the input map: reanchoring at its inverse is
+    # unchanged, so the input representation never leaks into the action coordinates.
+    s_n_back = actions.state_from_input(actions.state_input(s_n))
+    b_back, _ = actions.reanchor(action, s_req, s_n_back, normalizer)
+    np.testing.assert_allclose(b_back, b_n, atol=1e-9)

@@ -14,6 +14,7 @@ from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.prior.demo_data import (
     IMAGE_KEYS,
     DemoChunks,
+    PriorStats,
     open_demos,
 )
 from forcerft_drake.systems.chunk_schedule import HORIZON
@@ -78,6 +79,31 @@ def test_statistics_and_batches(demo_dir):
     assert batch["action_is_pad"][1].sum() == HORIZON - 2
     assert batch[IMAGE_KEYS[0]].dtype == torch.float32 and batch[IMAGE_KEYS[0]].max() <= 1
     assert np.allclose(batch["observation.state"].numpy().mean(), 0, atol=5)
+
+
+def test_state_statistics_are_wrap_safe(demo_dir, tmp_path):
+    """R2 on the wrap-safe input: the demonstrations' roll sits at the +-pi seam, yet every
+    state axis has a small, meaningful std, and two states on either side of the seam
+    normalize to nearly the same input."""
+    chunks = DemoChunks(open_demos(demo_dir), decode_images=False)
+    assert np.all(np.abs(np.abs(chunks.states[:, 3]) - np.pi) < 0.2)  # the seam is there
+    stats = chunks.statistics("plug_insertion")
+    assert stats.orientation == "tool_down"
+    assert np.all(stats.state_std[3:6] < 0.5)  # roll's raw std would be ~pi
+    s = chunks.states[0].copy()
+    above, below = s.copy(), s.copy()
+    above[3], below[3] = np.pi - 1e-4, -np.pi + 1e-4
+    gap = np.abs(stats.normalize_state(above) - stats.normalize_state(below))
+    assert gap.max() < 2e-4 / stats.state_std[3] + 1e-9
+    stats.save(tmp_path)
+    assert PriorStats.load(tmp_path).orientation == "tool_down"
+    # A prior saved before the wrap-safe input keeps the raw RPY it was trained on.
+    legacy = json.loads((tmp_path / "forcerft_prior.json").read_text())
+    del legacy["state_orientation"]
+    (tmp_path / "forcerft_prior.json").write_text(json.dumps(legacy))
+    old = PriorStats.load(tmp_path)
+    assert old.orientation == "absolute_rpy"
+    np.testing.assert_allclose(old.normalize_state(s), (s - old.state_mean) / old.state_std)
 
 
 def test_damaged_datasets_are_refused(demo_dir, tmp_path):

@@ -21,7 +21,7 @@ from forcerft_drake.systems.residual_actor import (
 from forcerft_drake.systems.wrench_filter import WrenchFilter, smoothing_factor
 
 STATS = PriorStats(
-    state_mean=np.array([0.5, 0.0, 0.2, np.pi, 0.0, 0.0, 0.02]), state_std=np.full(7, 0.1),
+    state_mean=np.array([0.5, 0.0, 0.2, 0.0, 0.0, 0.0, 0.02]), state_std=np.full(7, 0.1),
     wrench_mean=np.zeros(6), wrench_std=np.array([2.0, 2.0, 5.0, 0.2, 0.2, 0.1]),
     action=ActionNormalizer(np.r_[np.zeros(6), 0.02], np.r_[[0.01] * 3, [0.05] * 3, 0.01]),
     instruction="test", task="test")

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from forcerft_drake.actions import ActionNormalizer, relative, to_model
+from forcerft_drake.actions import ActionNormalizer, relative, state_input, to_model
 from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.systems.chunk_schedule import F_MODEL, HORIZON
 
@@ -25,10 +25,16 @@ IMAGE_KEYS = ("observation.images.ext", "observation.images.wrist")
 STATE_KEY, WRENCH_KEY, ACTION_KEY = "observation.state", "observation.wrench", "action"
 REQUIRED_SHAPES = {STATE_KEY: (7,), WRENCH_KEY: (6,), ACTION_KEY: (7,)}
 STATS_FILE = "forcerft_prior.json"
-# Floors keep an axis the demonstrations never move (e.g. roll held at pi) from turning
-# sensor noise into huge normalized inputs.
-MIN_STD = {"position": 1e-4, "rotation": 1e-3, "gripper": 1e-4, "force": 0.05,
-           "torque": 0.005}
+# Floors keep an axis the demonstrations hardly move from turning sensor noise into huge
+# normalized inputs. The held gripper's width varies by ~0.1 mm in the demonstrations, yet
+# opens by ~8 mm at a release: its state floor is a physical scale (a few % of the 85 mm
+# stroke), not sensor resolution, so an open gripper reads as a few units, not ~80.
+MIN_STD = {"position": 1e-4, "rotation": 1e-3, "gripper": 5e-3, "gripper_command": 1e-3,
+           "force": 0.05, "torque": 0.005}
+# How the state's orientation enters the prior, the actor and the critics (R2, R13, R19):
+# "tool_down" = actions.state_input (wrap-safe); "absolute_rpy" = the raw RPY of priors saved
+# before it existed, which read their statistics that way and stay loadable as trained.
+STATE_ORIENTATIONS = ("tool_down", "absolute_rpy")
 
 
 def _floored(std, floors) -> np.ndarray:
@@ -36,6 +42,7 @@ def _floored(std, floors) -> np.ndarray:
 
 
 STATE_FLOORS = [MIN_STD["position"]] * 3 + [MIN_STD["rotation"]] * 3 + [MIN_STD["gripper"]]
+ACTION_FLOORS = STATE_FLOORS[:6] + [MIN_STD["gripper_command"]]
 WRENCH_FLOORS = [MIN_STD["force"]] * 3 + [MIN_STD["torque"]] * 3
 
 
@@ -50,9 +57,21 @@ class PriorStats:
     action: ActionNormalizer
     instruction: str
     task: str
+    orientation: str = "tool_down"
+
+    def __post_init__(self):
+        if self.orientation not in STATE_ORIENTATIONS:
+            raise ValueError(f"state orientation {self.orientation!r} is not one of "
+                             f"{', '.join(STATE_ORIENTATIONS)}")
+
+    def state_features(self, s) -> np.ndarray:
+        """The physical state as the statistics describe it (before mean/std)."""
+        s = np.asarray(s, dtype=float)
+        return state_input(s) if self.orientation == "tool_down" else s
 
     def normalize_state(self, s) -> np.ndarray:
-        return (np.asarray(s, dtype=float) - self.state_mean) / self.state_std
+        """R2 on the wrap-safe state input (R13, R19 use the same)."""
+        return (self.state_features(s) - self.state_mean) / self.state_std
 
     def normalize_wrench(self, w) -> np.ndarray:
         return (np.asarray(w, dtype=float) - self.wrench_mean) / self.wrench_std
@@ -61,14 +80,16 @@ class PriorStats:
         return {"state_mean": self.state_mean.tolist(), "state_std": self.state_std.tolist(),
                 "wrench_mean": self.wrench_mean.tolist(),
                 "wrench_std": self.wrench_std.tolist(), "action": self.action.to_dict(),
-                "instruction": self.instruction, "task": self.task}
+                "instruction": self.instruction, "task": self.task,
+                "state_orientation": self.orientation}
 
     @classmethod
     def from_dict(cls, data: dict) -> PriorStats:
         arrays = {k: np.asarray(data[k], dtype=float)
                   for k in ("state_mean", "state_std", "wrench_mean", "wrench_std")}
         return cls(**arrays, action=ActionNormalizer.from_dict(data["action"]),
-                   instruction=data["instruction"], task=data["task"])
+                   instruction=data["instruction"], task=data["task"],
+                   orientation=data.get("state_orientation", "absolute_rpy"))
 
     def save(self, directory: Path, extra: dict | None = None) -> None:
         from forcerft_drake.outputs import write_atomic
@@ -187,14 +208,14 @@ class DemoChunks:
 
     def statistics(self, task: str) -> PriorStats:
         delta = self.relative_chunks()
-        action_floor = STATE_FLOORS
+        states = state_input(self.states)
         return PriorStats(
-            state_mean=self.states.mean(0),
-            state_std=_floored(self.states.std(0), STATE_FLOORS),
+            state_mean=states.mean(0),
+            state_std=_floored(states.std(0), STATE_FLOORS),
             wrench_mean=self.wrenches.mean(0),
             wrench_std=_floored(self.wrenches.std(0), WRENCH_FLOORS),
-            action=ActionNormalizer(delta.mean(0), _floored(delta.std(0), action_floor)),
-            instruction=self.instruction, task=task)
+            action=ActionNormalizer(delta.mean(0), _floored(delta.std(0), ACTION_FLOORS)),
+            instruction=self.instruction, task=task, orientation="tool_down")
 
     def batch(self, indices, stats: PriorStats) -> dict:
         """The raw batch of prior.processor_force_smolvla.prepare_batch (normalized, R2/R3)."""
