@@ -39,6 +39,9 @@ class SFTConfig:
     final_lr: float = 2.5e-6
     checkpoint_every: int = 500
     seed: int = 0
+    # A plain SmolVLA checkpoint (directory or hub id) to start from instead of a fresh prior
+    # (``forcerft_drake.prior.init_from``); part of the configuration, so --resume repeats it.
+    init_from: str | None = None
 
 
 def learning_rate(step: int, config: SFTConfig) -> float:
@@ -118,12 +121,28 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
     sampler = np.random.default_rng(config.seed)
     if checkpoint is None:
         stats = demos.statistics(task)
-        policy = make_policy(make_prior_config(use_force=config.use_force))
+        if config.init_from is None:
+            policy = make_policy(make_prior_config(use_force=config.use_force))
+        else:
+            from forcerft_drake.prior.init_from import init_from_smolvla
+
+            policy = init_from_smolvla(config.init_from, use_force=config.use_force, log=log)
         optimizer = _optimizer(policy, config)
         start, losses = 0, []
     else:
         state = torch.load(checkpoint / "training_state.pt", weights_only=False)
-        if state["config"] != asdict(config):
+        saved = {"init_from": None, **state["config"]}  # runs from before --init-from
+        if saved["init_from"] != config.init_from:
+            # The checkpoint holds the weights, so the source is not read again; the flag must
+            # still name the run's source, like every other setting of --resume.
+            def origin(name):
+                return f"--init-from {name}" if name else "a fresh prior (no --init-from)"
+
+            raise ForceRFTError(f"{out}: the interrupted run started from "
+                                f"{origin(saved['init_from'])}, this command from "
+                                f"{origin(config.init_from)}; --resume continues from the run's "
+                                "checkpoint, so repeat its --init-from (or none if it had none)")
+        if saved != asdict(config):
             raise ForceRFTError(f"{out}: --resume with a different configuration "
                                 f"({state['config']} != {asdict(config)})")
         stats = PriorStats.load(checkpoint)
