@@ -48,6 +48,9 @@ TOOL_BODIES = ["gripper_base", "left_finger", "right_finger"]
 # extrinsics a real cell has too: the wiping detector projects the board with them.
 EXTERNAL_CAMERA_POSE = look_at([1.05, 0.0, 0.55], [0.5, 0.0, 0.0])
 EXTERNAL_CAMERA_FOV = 1.0  # rad, vertical
+# D405-like, on the gripper body (pose in gripper_base), looking along the fingers.
+WRIST_CAMERA_POSE = RigidTransform(RotationMatrix.MakeXRotation(-0.45), [0.0, -0.07, 0.095])
+WRIST_CAMERA_FOV = 1.4  # rad, vertical
 
 @dataclass
 class StationConfig:
@@ -150,9 +153,7 @@ class SimStation(Diagram):
         w, h = config.camera_width, config.camera_height
         mounts = {
             "camera_ext": (world_id, EXTERNAL_CAMERA_POSE, EXTERNAL_CAMERA_FOV),
-            # D405-like, on the gripper body, looking along the fingers.
-            "camera_wrist": (gripper_id, RigidTransform(
-                RotationMatrix.MakeXRotation(-0.45), [0.0, -0.07, 0.095]), 1.4),
+            "camera_wrist": (gripper_id, WRIST_CAMERA_POSE, WRIST_CAMERA_FOV),
         }
         for name, (parent, X, fov) in mounts.items():
             sensor = builder.AddSystem(make_rgbd_sensor(parent, X, w, h, fov))
