@@ -12,6 +12,7 @@ from forcerft_drake.errors import ForceRFTError
 
 # Literal so that `forcerft --help` does not import drake; a test keeps it in sync.
 CONTROLLER_CHOICES = ["expert", "nominal", "idle", "force_prior", "smolvla_sft"]
+PRETRAIN_UPDATES = 8_000  # = PretrainConfig.updates; literal for the same reason
 
 DESCRIPTION = """ForceRFT on Drake: simulated FR3 station, contact tasks and controllers.
 
@@ -23,6 +24,8 @@ commands:
   collect-demos  record scripted-expert demonstrations as a LeRobotDataset v3
   train-prior    supervised fine-tuning of the force prior or the SmolVLA-SFT baseline (R7)
   online         human-in-the-loop residual RL with the scripted operator (R18-R27, R30)
+  render-corpus      render the station's randomized scenes for backbone pretraining
+  pretrain-backbone  pretrain the prior's vision-language backbone on that corpus
 """
 
 
@@ -187,7 +190,13 @@ def cmd_collect_demos(args) -> int:
 def cmd_train_prior(args) -> int:
     from forcerft_drake.prior.sft import SFTConfig, train_prior
 
-    config = SFTConfig(use_force=not args.no_force, steps=args.steps, seed=args.seed)
+    init_from = None
+    if args.init_from is not None:
+        from forcerft_drake.prior.init_from import source_name
+
+        init_from = source_name(args.init_from)
+    config = SFTConfig(use_force=not args.no_force, steps=args.steps, seed=args.seed,
+                       init_from=init_from)
     if args.steps < 1:
         raise ForceRFTError("--steps must be at least 1")
     summary = train_prior(Path(args.dataset), Path(args.out), config, resume=args.resume,
@@ -234,6 +243,34 @@ def cmd_online(args) -> int:
     print(f"{task.name} / {args.variant}: {counters['episodes']} episodes, "
           f"{counters['takeovers']} takeovers, {run.learner.schedule.cycles_done} joint "
           f"cycles; wrote {out}")
+    return 0
+
+
+def cmd_render_corpus(args) -> int:
+    from forcerft_drake.prior.corpus import render_corpus
+
+    if args.samples_per_task < 1:
+        raise ForceRFTError("--samples-per-task must be at least 1")
+    out = render_corpus(Path(args.out), args.samples_per_task, progress=not args.quiet)
+    print(f"corpus: {out}")
+    return 0
+
+
+def cmd_pretrain_backbone(args) -> int:
+    from forcerft_drake.prior.pretrain import PretrainConfig, pretrain_backbone
+
+    if args.updates < 1:
+        raise ForceRFTError("--updates must be at least 1")
+    if not (Path(args.corpus) / "corpus.json").is_file():
+        raise ForceRFTError(f"{args.corpus}: not a corpus (no corpus.json; make one with "
+                            "forcerft render-corpus)")
+    config = PretrainConfig(updates=args.updates, batch_size=args.batch_size, seed=args.seed)
+    summary = pretrain_backbone(Path(args.corpus), Path(args.out), config, resume=args.resume,
+                                progress=not args.quiet,
+                                log=lambda message: print(message, file=sys.stderr))
+    near = summary["held_out"].get("fixture_lateral_mm_near", {})
+    print(json.dumps({"backbone": args.out, "held_out_fixture_lateral_mm_near": near,
+                      "wall_time_s": round(summary["wall_time_s"], 1)}, indent=2))
     return 0
 
 
@@ -318,6 +355,10 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--steps", type=int, default=10_000, help="updates (default 10000)")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--resume", action="store_true", help="continue an interrupted run")
+    train.add_argument("--init-from", metavar="PATH_OR_HUB_ID",
+                       help="start from a plain SmolVLA checkpoint (a directory, or a hub id such "
+                       "as lerobot/smolvla_base): its SmolVLA weights load, the force modules "
+                       "start fresh with the gate closed; --resume needs the run's same value")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(func=cmd_train_prior)
 
@@ -337,13 +378,43 @@ def build_parser() -> argparse.ArgumentParser:
     online.add_argument("--resume", action="store_true")
     online.add_argument("--quiet", action="store_true")
     online.set_defaults(func=cmd_online)
+
+    corpus = sub.add_parser(
+        "render-corpus", help="render randomized scenes of every task for pretraining",
+        description="Both cameras (128 px) over randomized scenes of all three tasks: fixture "
+        "poses, TCP poses over the initial-state distributions and near the fixtures, grasp "
+        "offsets, ink patterns, light variation, with their geometric labels. Seeds from "
+        "200000, disjoint from demonstrations (0+) and evaluations (1000+). Shards are "
+        "written atomically; a second call resumes.")
+    corpus.add_argument("--out", required=True, help="corpus directory (new or unfinished)")
+    corpus.add_argument("--samples-per-task", type=int, default=10_000)
+    corpus.add_argument("--quiet", action="store_true", help="no progress bar")
+    corpus.set_defaults(func=cmd_render_corpus)
+
+    pretrain = sub.add_parser(
+        "pretrain-backbone", help="pretrain the prior's backbone on a rendered corpus",
+        description="Regress the scene's geometry (fixture relative to the TCP, in-hand "
+        "offset, gripper opening, ink) from both cameras through the prefix features P_i "
+        "of SmolVLA's own prefix path; no demonstration actions. Writes a SmolVLM checkpoint "
+        "directory with pretrain.json (held-out errors). Checkpoints are atomic; --resume "
+        "continues.")
+    pretrain.add_argument("--corpus", required=True, help="directory from render-corpus")
+    pretrain.add_argument("--out", required=True, help="backbone directory, must be new "
+                          "(or an interrupted run with --resume)")
+    pretrain.add_argument("--updates", type=int, default=PRETRAIN_UPDATES)
+    pretrain.add_argument("--batch-size", type=int, default=32)
+    pretrain.add_argument("--seed", type=int, default=0)
+    pretrain.add_argument("--resume", action="store_true", help="continue an interrupted run")
+    pretrain.add_argument("--quiet", action="store_true", help="no progress bar")
+    pretrain.set_defaults(func=cmd_pretrain_backbone)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command in ("run", "evaluate", "train-prior", "online"):
+    if args.command in ("run", "evaluate", "train-prior", "online", "render-corpus",
+                        "pretrain-backbone"):
         import torch
 
         torch.set_num_threads(1)  # small models on 2 shared cores: one thread is faster

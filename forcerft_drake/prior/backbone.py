@@ -24,6 +24,13 @@ from forcerft_drake.errors import ForceRFTError
 
 REPO_ROOT = Path(forcerft_drake.__file__).resolve().parents[1]
 TINY_BACKBONE = "models/smolvlm2_tiny"
+# The backbone pretrained on the station's renders (prior/pretrain.py): the cameras' 128 px
+# with 8 px patches (a patch is ~14 mm of the socket top seen from 5 cm, see prior/corpus.py)
+# and pixel shuffle 2, so 64 tokens per image; wider and deeper than the tiny one.
+STATION_BACKBONE = "models/smolvlm2_station"
+STATION_GEOMETRY = dict(image_size=128, patch_size=8, scale_factor=2, vision_width=96,
+                        vision_layers=4, text_width=128, text_layers=4, text_heads=4,
+                        text_kv_heads=2, text_ffn=384)
 
 # The file names written by ``build_tiny_backbone`` (the committed copy must hold exactly these).
 BACKBONE_FILES = ("config.json", "processor_config.json", "tokenizer.json", "tokenizer_config.json")

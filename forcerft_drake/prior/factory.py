@@ -68,11 +68,12 @@ def make_prior_config(use_force: bool, backbone: str = TINY_BACKBONE, image_size
     geometry = backbone_geometry(backbone)
     if geometry is not None:
         size = geometry["image_size"]
+        # A local backbone is built from its config in float32 and trains end to end unless
+        # ``freeze_vision_encoder`` is overridden; pretrained weights, if it has them, are
+        # loaded by ``make_policy`` (lerobot's own loading path casts to bfloat16).
         settings.update(num_vlm_layers=geometry["num_layers"],
-                        resize_imgs_with_padding=(size, size))
-        if not any(Path(resolve_backbone(backbone)).glob("*.safetensors")):
-            settings.update(load_vlm_weights=False, train_expert_only=False,
-                            freeze_vision_encoder=False)
+                        resize_imgs_with_padding=(size, size), load_vlm_weights=False,
+                        train_expert_only=False, freeze_vision_encoder=False)
     else:
         settings.update(load_vlm_weights=True)
     settings.update(overrides)
@@ -103,10 +104,30 @@ def _policy_class(policy_type: str):
 
 
 def make_policy(config: SmolVLAConfig) -> SmolVLAPolicy:
-    """A freshly initialized prior for ``config`` (in training mode)."""
+    """A freshly initialized prior for ``config`` (in training mode), with the pretrained
+    weights of a local backbone that has them (``prior/pretrain.py``)."""
     policy_class = _policy_class(config.type)
     with _resolved_backbone(config):
-        return policy_class(config)
+        policy = policy_class(config)
+    weights = backbone_weights(config.vlm_model_name)
+    if weights is not None and not config.load_vlm_weights:
+        from safetensors.torch import load_file
+
+        vlm = policy.model.vlm_with_expert.vlm
+        try:
+            vlm.load_state_dict(load_file(str(weights)), strict=True)
+        except RuntimeError as error:
+            raise ForceRFTError(f"{weights}: does not fit the backbone's config "
+                                f"({_first_line(error)})") from None
+    return policy
+
+
+def backbone_weights(name: str) -> Path | None:
+    """The weights file of a local, pretrained backbone; None for an untrained or hub one."""
+    if backbone_geometry(name) is None:
+        return None
+    path = Path(resolve_backbone(name)) / WEIGHTS_FILE
+    return path if path.is_file() else None
 
 
 def save_policy(policy: SmolVLAPolicy, directory: str | Path) -> Path:

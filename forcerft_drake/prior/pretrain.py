@@ -1,0 +1,407 @@
+"""Pretraining the prior's vision-language backbone on the station's own renders (issue 10).
+
+SmolVLA's published prior starts from SmolVLM2, pretrained on web-scale images; R7's 10,000
+SFT updates of batch 4 presume that. Nothing can be downloaded here, so the stand-in is a
+SmolVLM2-style backbone pretrained on a corpus the project renders itself
+(``prior/corpus.py``): randomized scenes of all three tasks, no demonstration actions.
+
+**Objective.** From both camera images and the task's instruction, through exactly the code
+path SmolVLA runs at inference (``embed_prefix`` and the VLM layers of
+``vlm_with_expert.forward``), the prefix features P_i (the VLM's final-norm outputs) must
+regress the scene's geometry: where the fixture is relative to the TCP (in the TCP frame
+and in base-frame axes), its yaw relative to the tool (modulo the task's symmetry), the TCP
+pose, the in-hand offset of the held object, the gripper opening and the ink left on the
+board. A small attention-pooling readout (learned queries over P_i) feeds a linear head;
+the readout is discarded after pretraining, so everything the prior later uses must sit in
+P_i and in the VLM's layers, whose keys and values SmolVLA's action expert attends to.
+The loss is the mean squared error of the standardized targets over the entries that apply
+to a sample's task. Augmentation: photometric only (brightness, contrast, colour gain and
+pixel noise per image), as the labels are geometric.
+
+The state token that SmolVLA appends to the prefix is given a zero (mean) state here, so the
+backbone cannot read the answer from proprioception and must see it.
+
+**Output.** A SmolVLM checkpoint directory (``config.json``, ``model.safetensors``, the
+processor and tokenizer files of the untrained backbone it started from, and
+``pretrain.json`` with the objective, the corpus and the held-out errors). ``factory``
+loads its weights into a fresh prior; the weights are float32 so that SFT checkpoints load
+exactly.
+
+**Long job.** Resumable from atomic checkpoints (weights, optimizer, generators, counters)
+every ``checkpoint_every`` updates, with a tqdm progress bar.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from forcerft_drake.errors import ForceRFTError
+from forcerft_drake.prior.backbone import BACKBONE_FILES, build_tiny_backbone
+
+TRAINING_DIR = "training"
+LATEST = "latest"
+PRETRAIN_FILE = "pretrain.json"
+WEIGHTS_FILE = "model.safetensors"
+
+
+@dataclass
+class PretrainConfig:
+    updates: int = 8_000
+    batch_size: int = 32
+    peak_lr: float = 5e-4
+    warmup: int = 300
+    final_lr: float = 1e-5
+    weight_decay: float = 0.01
+    grad_clip: float = 1.0
+    checkpoint_every: int = 250
+    eval_every: int = 1_000
+    eval_samples: int = 600
+    queries: int = 8
+    seed: int = 0
+    # Photometric augmentation (per image): brightness +-, contrast +-, colour gain +-, noise.
+    augment: dict = field(default_factory=lambda: {"brightness": 0.08, "contrast": 0.15,
+                                                   "gain": 0.08, "noise": 0.02})
+
+
+def learning_rate(step: int, config: PretrainConfig) -> float:
+    """Linear warm-up, then cosine decay to ``final_lr`` at the last update."""
+    if step < config.warmup:
+        return config.peak_lr * (step + 1) / config.warmup
+    progress = min(1.0, (step - config.warmup) / max(1, config.updates - config.warmup))
+    return config.final_lr + 0.5 * (config.peak_lr - config.final_lr) * (
+        1 + math.cos(math.pi * progress))
+
+
+class BackboneProbe(nn.Module):
+    """A plain SmolVLA's prefix path (vision encoder, connector, VLM layers) plus a readout.
+
+    Only ``vlm`` (the SmolVLM) is kept after pretraining. The action expert and the state
+    projection are built with the SmolVLA but take no part (their weights never change).
+    """
+
+    def __init__(self, backbone: str, target_dim: int, queries: int = 8):
+        super().__init__()
+        from forcerft_drake.prior.factory import make_policy, make_prior_config
+
+        self.policy = make_policy(make_prior_config(use_force=False, backbone=backbone))
+        vlm = self.vlm
+        # lerobot freezes the VLM's last layer and final norm (its expert never reads their
+        # output); the readout reads exactly that output, so everything of the VLM trains.
+        for p in self.policy.parameters():
+            p.requires_grad_(False)
+        for p in vlm.parameters():
+            p.requires_grad_(True)
+        for p in vlm.lm_head.parameters():  # unused: the prefix is never decoded to text
+            p.requires_grad_(False)
+        width = vlm.config.text_config.hidden_size
+        heads = vlm.config.text_config.num_attention_heads
+        self.queries = nn.Parameter(torch.randn(queries, width) * 0.02)
+        self.pool = nn.MultiheadAttention(width, heads, batch_first=True)
+        self.norm = nn.LayerNorm(width)
+        self.head = nn.Sequential(nn.Linear(queries * width, 512), nn.SiLU(),
+                                  nn.Linear(512, target_dim))
+
+    @property
+    def vlm(self) -> nn.Module:
+        return self.policy.model.vlm_with_expert.vlm
+
+    def trainable(self) -> list[nn.Parameter]:
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def prefix(self, images: dict[str, Tensor], tasks: list[str]) -> tuple[Tensor, Tensor]:
+        """P_i (B, L, D) and its padding mask, as SmolVLA computes them for ``images``."""
+        from lerobot.policies.smolvla.modeling_smolvla import make_att_2d_masks
+
+        from forcerft_drake.prior.processor_force_smolvla import prepare_batch
+
+        policy = self.policy
+        size = len(tasks)
+        state_dim = policy.config.robot_state_feature.shape[0]
+        raw = {**images, "observation.state": torch.zeros(size, state_dim), "task": tasks}
+        batch = prepare_batch(policy, raw)
+        imgs, img_masks = policy.prepare_images(batch)
+        state = policy.prepare_state(batch)
+        from lerobot.utils.constants import OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS
+
+        model = policy.model
+        embs, pad, att = model.embed_prefix(imgs, img_masks, batch[OBS_LANGUAGE_TOKENS],
+                                            batch[OBS_LANGUAGE_ATTENTION_MASK], state=state)
+        outputs, _ = model.vlm_with_expert.forward(
+            attention_mask=make_att_2d_masks(pad, att),
+            position_ids=torch.cumsum(pad, dim=1) - 1, past_key_values=None,
+            inputs_embeds=[embs, None], use_cache=True)  # prefill: as at inference
+        return outputs[0], pad
+
+    def forward(self, images: dict[str, Tensor], tasks: list[str]) -> Tensor:
+        features, pad = self.prefix(images, tasks)
+        queries = self.queries[None].expand(features.shape[0], -1, -1)
+        pooled, _ = self.pool(queries, features, features, key_padding_mask=~pad,
+                              need_weights=False)
+        return self.head(self.norm(pooled).flatten(1))
+
+
+def augment(images: Tensor, generator: torch.Generator, settings: dict) -> Tensor:
+    """Photometric jitter of (B, 3, H, W) images in [0, 1]; geometry is left alone."""
+    b = images.shape[0]
+
+    def uniform(scale, *shape):
+        return (torch.rand(b, *shape, generator=generator) * 2 - 1) * scale
+
+    mean = images.mean(dim=(1, 2, 3), keepdim=True)
+    contrast = 1 + uniform(settings["contrast"], 1, 1, 1)
+    gain = 1 + uniform(settings["gain"], 3, 1, 1)
+    out = (images - mean) * contrast + mean
+    out = out * gain + uniform(settings["brightness"], 1, 1, 1)
+    out = out + torch.randn(images.shape, generator=generator) * settings["noise"]
+    return out.clamp(0.0, 1.0)
+
+
+def _batch_images(ext: np.ndarray, wrist: np.ndarray) -> dict[str, Tensor]:
+    from forcerft_drake.prior.demo_data import IMAGE_KEYS
+
+    return {IMAGE_KEYS[0]: torch.from_numpy(ext).permute(0, 3, 1, 2).float() / 255.0,
+            IMAGE_KEYS[1]: torch.from_numpy(wrist).permute(0, 3, 1, 2).float() / 255.0}
+
+
+# -- the corpus in memory ---------------------------------------------------------------------
+class CorpusArrays:
+    """One split of a rendered corpus (``prior/corpus.py``) held in memory as uint8 images."""
+
+    def __init__(self, corpus_dir: Path, split: str):
+        from forcerft_drake.prior.corpus import load_corpus
+        from forcerft_drake.tasks import TASKS
+
+        data = load_corpus(corpus_dir, split=split)
+        self.ext, self.wrist = data["ext"], data["wrist"]
+        self.targets = data["targets"].astype(np.float32)
+        self.mask = data["mask"].astype(bool)
+        self.task = data["task"].astype(int)
+        self.layout = data["layout"]
+        self.task_names = list(data["task_names"])
+        self.instructions = [TASKS[name].instruction for name in self.task_names]
+        self.size = len(self.task)
+        if self.size == 0:
+            raise ForceRFTError(f"{corpus_dir}: the {split} split is empty")
+
+    def standardizer(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-column mean and std over the entries that apply (masked)."""
+        t, m = self.targets, self.mask
+        count = np.maximum(m.sum(0), 1)
+        mean = (t * m).sum(0) / count
+        std = np.sqrt((((t - mean) * m) ** 2).sum(0) / count)
+        return mean, np.where(std > 1e-6, std, 1.0)
+
+    def batch(self, indices) -> tuple[dict[str, Tensor], list[str], np.ndarray, np.ndarray]:
+        indices = np.sort(np.asarray(indices))
+        return (_batch_images(self.ext[indices], self.wrist[indices]),
+                [self.instructions[k] for k in self.task[indices]],
+                self.targets[indices], self.mask[indices])
+
+
+def masked_loss(prediction: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+    """Mean squared error of standardized targets over the entries that apply."""
+    error = (prediction - target).square() * mask
+    return error.sum() / mask.sum().clamp(min=1)
+
+
+# -- checkpoints --------------------------------------------------------------------------------
+def _latest(out: Path) -> Path | None:
+    marker = out / TRAINING_DIR / LATEST
+    if not marker.is_file():
+        return None
+    path = out / TRAINING_DIR / marker.read_text().strip()
+    return path if (path / "state.pt").is_file() else None
+
+
+def _save_checkpoint(out: Path, step: int, probe: BackboneProbe, optimizer, sampler,
+                     generator: torch.Generator, extra: dict) -> None:
+    from forcerft_drake.outputs import write_atomic
+
+    root = out / TRAINING_DIR
+    name = f"step_{step:06d}"
+    tmp = root / f".{name}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    torch.save({"step": step, "probe": probe.state_dict(), "optimizer": optimizer.state_dict(),
+                "torch_rng": torch.get_rng_state(), "augment_rng": generator.get_state(),
+                "sampler": sampler.bit_generator.state, **extra}, tmp / "state.pt")
+    os.replace(tmp, root / name)
+    previous = _latest(out)
+    write_atomic(root / LATEST, name)
+    if previous is not None and previous.name != name:
+        shutil.rmtree(previous, ignore_errors=True)
+
+
+# -- evaluation -----------------------------------------------------------------------------------
+NEAR_LATERAL = 0.02  # m: "near the fixture" = within 20 mm laterally ...
+NEAR_HEIGHT = 0.08  # m: ... and at most 80 mm above it (the prior's final approach)
+
+
+@torch.no_grad()
+def evaluate(probe: BackboneProbe, data: CorpusArrays, mean: np.ndarray, std: np.ndarray,
+             samples: int | None = None, batch_size: int = 50) -> dict:
+    """Held-out errors in physical units: the median absolute error per target group, and
+    the lateral (x, y in the TCP frame) fixture error near and far from the fixture."""
+    probe.eval()
+    count = data.size if samples is None else min(samples, data.size)
+    indices = np.linspace(0, data.size - 1, count).round().astype(int)
+    predictions = []
+    for start in range(0, count, batch_size):
+        images, tasks, _, _ = data.batch(indices[start:start + batch_size])
+        predictions.append(probe(images, tasks).numpy() * std + mean)
+    probe.train()
+    predicted = np.concatenate(predictions)
+    truth, mask = data.targets[indices], data.mask[indices]
+    report: dict = {"samples": int(count), "median_abs_error": {}}
+    for name, (lo, hi) in data.layout.items():
+        cols = slice(lo, hi)
+        applies = mask[:, cols].all(1)
+        if applies.any():
+            error = np.abs(predicted[applies, cols] - truth[applies, cols])
+            report["median_abs_error"][name] = [float(v) for v in np.median(error, 0)]
+    lo, hi = data.layout["fixture_in_tcp"]
+    rel = truth[:, lo:hi]
+    lateral = np.linalg.norm(predicted[:, lo:lo + 2] - rel[:, :2], axis=1)
+    near = (np.linalg.norm(rel[:, :2], axis=1) <= NEAR_LATERAL) & (np.abs(rel[:, 2])
+                                                                    <= NEAR_HEIGHT)
+    for label, rows in (("near", near), ("far", ~near)):
+        for k, task in enumerate(data.task_names):
+            pick = rows & (data.task[indices] == k) & mask[:, lo:hi].all(1)
+            if pick.any():
+                report.setdefault(f"fixture_lateral_mm_{label}", {})[task] = {
+                    "median": float(np.median(lateral[pick]) * 1e3),
+                    "p90": float(np.percentile(lateral[pick], 90) * 1e3),
+                    "n": int(pick.sum())}
+    return report
+
+
+# -- the job ------------------------------------------------------------------------------
+def pretrain_backbone(corpus_dir: Path, out: Path, config: PretrainConfig,
+                      geometry: dict | None = None, resume: bool = False,
+                      progress: bool = True, log=print) -> dict:
+    """Pretrain a backbone of ``geometry`` (``backbone.STATION_GEOMETRY`` by default) on the
+    corpus; returns the final report. ``out`` must be new, or with ``resume`` an unfinished
+    run of the same configuration. The finished backbone directory is ``out`` itself."""
+    from tqdm import tqdm
+
+    from forcerft_drake.prior.backbone import STATION_GEOMETRY
+
+    started = time.perf_counter()
+    out, corpus_dir = Path(out), Path(corpus_dir)
+    geometry = dict(STATION_GEOMETRY if geometry is None else geometry)
+    if (out / WEIGHTS_FILE).exists():
+        raise ForceRFTError(f"{out} already holds a pretrained backbone")
+    checkpoint = _latest(out) if resume else None
+    if resume and checkpoint is None:
+        raise ForceRFTError(f"{out}: nothing to resume (no {TRAINING_DIR}/{LATEST})")
+    if not resume and out.exists() and any(out.iterdir()):
+        raise ForceRFTError(f"output directory {out} already exists and is not empty "
+                            "(use --resume to continue an interrupted run)")
+    train, val = CorpusArrays(corpus_dir, "train"), CorpusArrays(corpus_dir, "val")
+    # JSON-shaped, so that the copy in a checkpoint compares equal after a reload.
+    settings = json.loads(json.dumps({"config": asdict(config), "geometry": geometry,
+                                      "corpus": str(corpus_dir), "layout": train.layout}))
+    untrained = out / TRAINING_DIR / "untrained_backbone"
+    if checkpoint is not None:
+        state = torch.load(checkpoint / "state.pt", weights_only=False)
+        if state["settings"] != settings:
+            raise ForceRFTError(f"{out}: --resume with a different configuration, geometry "
+                                "or corpus")
+    else:
+        shutil.rmtree(untrained, ignore_errors=True)
+        build_tiny_backbone(untrained, **geometry)
+    torch.manual_seed(config.seed)
+    sampler = np.random.default_rng(config.seed)
+    generator = torch.Generator().manual_seed(config.seed + 1)
+    probe = BackboneProbe(str(untrained), train.targets.shape[1], config.queries)
+    optimizer = torch.optim.AdamW(probe.trainable(), lr=config.peak_lr,
+                                  weight_decay=config.weight_decay)
+    mean, std = train.standardizer()
+    start, losses, evaluations = 0, [], []
+    if checkpoint is not None:
+        probe.load_state_dict(state["probe"])
+        optimizer.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["torch_rng"])
+        generator.set_state(state["augment_rng"])
+        sampler.bit_generator.state = state["sampler"]
+        start, losses = state["step"], list(state["losses"])
+        evaluations = list(state["evaluations"])
+        log(f"resuming {out} at update {start}")
+    mean_t, std_t = torch.from_numpy(mean), torch.from_numpy(std)
+    probe.train()
+    step_times = []
+    with tqdm(total=config.updates, initial=start, unit="update",
+              disable=not progress) as bar:
+        for step in range(start, config.updates):
+            tick = time.perf_counter()
+            for group in optimizer.param_groups:
+                group["lr"] = learning_rate(step, config)
+            images, tasks, target, mask = train.batch(
+                sampler.integers(0, train.size, config.batch_size))
+            images = {k: augment(v, generator, config.augment) for k, v in images.items()}
+            target = (torch.from_numpy(target) - mean_t) / std_t
+            loss = masked_loss(probe(images, tasks), target, torch.from_numpy(mask))
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(probe.trainable(), config.grad_clip)
+            optimizer.step()
+            losses.append(float(loss.detach()))
+            step_times.append(time.perf_counter() - tick)
+            bar.update(1)
+            done = step + 1
+            if done % 25 == 0:
+                bar.set_postfix(loss=f"{np.mean(losses[-100:]):.4f}")
+            if done % config.eval_every == 0 and done < config.updates:
+                report = evaluate(probe, val, mean, std, config.eval_samples)
+                evaluations.append({"update": done, **report})
+                log(f"update {done}: held-out fixture lateral error near (mm) "
+                    f"{_near_summary(report)}")
+            if done % config.checkpoint_every == 0 and done < config.updates:
+                _save_checkpoint(out, done, probe, optimizer, sampler, generator,
+                                 {"settings": settings, "losses": losses,
+                                  "evaluations": evaluations})
+    report = evaluate(probe, val, mean, std)
+    summary = {
+        "objective": "masked MSE of standardized scene targets from P_i (see "
+                     "forcerft_drake/prior/pretrain.py)",
+        **settings, "train_samples": train.size, "val_samples": val.size,
+        "target_mean": mean.tolist(), "target_std": std.tolist(),
+        "final_loss_mean_last_200": float(np.mean(losses[-200:])),
+        "held_out": report, "evaluations": evaluations,
+        "update_time_median_s": float(np.median(step_times)) if step_times else None,
+        "updates_this_run": len(step_times), "wall_time_s": time.perf_counter() - started}
+    export_backbone(probe, untrained, out, summary)
+    shutil.rmtree(out / TRAINING_DIR, ignore_errors=True)
+    return summary
+
+
+def _near_summary(report: dict) -> str:
+    near = report.get("fixture_lateral_mm_near", {})
+    return ", ".join(f"{task} {v['median']:.2f}" for task, v in near.items()) or "-"
+
+
+def export_backbone(probe: BackboneProbe, untrained: Path, out: Path, summary: dict) -> None:
+    """Write the SmolVLM checkpoint (float32) with the untrained backbone's processor and
+    tokenizer files; the weights file goes last, as it marks the backbone complete."""
+    from forcerft_drake.outputs import write_atomic
+
+    scratch = out / TRAINING_DIR / ".export.tmp"
+    shutil.rmtree(scratch, ignore_errors=True)
+    probe.vlm.save_pretrained(scratch, safe_serialization=True)
+    for name in BACKBONE_FILES:
+        if name != "config.json":
+            shutil.copyfile(untrained / name, out / name)
+    shutil.copyfile(scratch / "config.json", out / "config.json")
+    write_atomic(out / PRETRAIN_FILE, json.dumps(summary, indent=1))
+    os.replace(scratch / WEIGHTS_FILE, out / WEIGHTS_FILE)
+    shutil.rmtree(scratch, ignore_errors=True)

@@ -1,0 +1,144 @@
+"""Backbone pretraining (issue 10): the objective reads P_i through SmolVLA's own prefix path,
+an interrupted run resumes bit for bit, the exported SmolVLM checkpoint is what a fresh prior
+starts from, and bad input is refused with one line."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from forcerft_drake import cli
+from forcerft_drake.prior import pretrain
+from forcerft_drake.prior.corpus import TARGET_SIZE, render_corpus
+from forcerft_drake.prior.factory import make_policy, make_prior_config
+from forcerft_drake.prior.pretrain import (
+    BackboneProbe,
+    CorpusArrays,
+    PretrainConfig,
+    masked_loss,
+    pretrain_backbone,
+)
+
+torch.set_num_threads(1)
+# The tiny backbone's geometry (64 px input: the 128 px renders are resized, as SmolVLA does).
+TINY = dict(image_size=64, patch_size=8, scale_factor=2, vision_width=32, vision_layers=1,
+            text_width=32, text_layers=2, text_heads=2, text_kv_heads=1, text_ffn=64)
+CONFIG = PretrainConfig(updates=4, batch_size=3, checkpoint_every=2, eval_every=2,
+                        eval_samples=4, warmup=2)
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory):
+    return render_corpus(tmp_path_factory.mktemp("corpus"), 4, shard_size=2, progress=False)
+
+
+def _weights(directory):
+    from safetensors.torch import load_file
+
+    return load_file(str(directory / "model.safetensors"))
+
+
+def test_masked_loss_ignores_entries_that_do_not_apply():
+    prediction, target = torch.zeros(2, 3), torch.tensor([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
+    mask = torch.tensor([[True, False, False], [False, False, True]])
+    assert masked_loss(prediction, target, mask) == pytest.approx((1 + 36) / 2)
+
+
+def test_the_readout_sees_the_images_through_smolvla_s_prefix(corpus, tmp_path):
+    """P_i is what SmolVLA's embed_prefix + VLM layers give; the readout changes with the
+    image, so the objective can shape the vision encoder."""
+    from forcerft_drake.prior.backbone import build_tiny_backbone
+
+    build_tiny_backbone(tmp_path / "b", **TINY)
+    probe = BackboneProbe(str(tmp_path / "b"), TARGET_SIZE).eval()
+    data = CorpusArrays(corpus, "train")
+    images, tasks, _, _ = data.batch([0, 1])
+    features, pad = probe.prefix(images, tasks)
+    assert features.shape[:2] == pad.shape and features.shape[2] == 32
+    # 2 images x (64 px / 8 px patches / shuffle 2)² = 16 tokens, 16 language, 1 state
+    assert features.shape[1] == 2 * 16 + 16 + 1
+    out = probe(images, tasks)
+    flipped = {k: v.flip(-1) for k, v in images.items()}
+    assert not torch.allclose(out, probe(flipped, tasks))
+    trainable = {n for n, p in probe.named_parameters() if p.requires_grad}
+    assert any("vision_model" in n for n in trainable)
+    assert any("text_model.norm" in n for n in trainable)  # lerobot would freeze it
+    assert not any("lm_expert" in n for n in trainable)
+
+
+def test_interrupted_pretraining_resumes_to_the_same_backbone(corpus, tmp_path, monkeypatch):
+    whole = pretrain_backbone(corpus, tmp_path / "whole", CONFIG, geometry=TINY,
+                              progress=False, log=lambda m: None)
+    saved = pretrain._save_checkpoint
+
+    def save_then_die(*args, **kwargs):
+        saved(*args, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pretrain, "_save_checkpoint", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        pretrain_backbone(corpus, tmp_path / "cut", CONFIG, geometry=TINY, progress=False)
+    assert not (tmp_path / "cut" / "model.safetensors").exists()
+    monkeypatch.setattr(pretrain, "_save_checkpoint", saved)
+    resumed = pretrain_backbone(corpus, tmp_path / "cut", CONFIG, geometry=TINY,
+                                resume=True, progress=False, log=lambda m: None)
+    a, b = _weights(tmp_path / "whole"), _weights(tmp_path / "cut")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert resumed["held_out"] == whole["held_out"]
+    assert not (tmp_path / "cut" / "training").exists()
+    report = json.loads((tmp_path / "whole" / "pretrain.json").read_text())
+    assert report["held_out"]["median_abs_error"]["fixture_in_tcp"]
+    assert set(report["held_out"]["fixture_lateral_mm_far"]) <= {"plug_insertion",
+                                                                 "ring_on_peg", "wiping"}
+    # The exported directory is a backbone: a fresh prior starts from exactly its weights,
+    # in float32.
+    policy = make_policy(make_prior_config(use_force=True, backbone=str(tmp_path / "whole")))
+    vlm = policy.model.vlm_with_expert.vlm.state_dict()
+    assert all(torch.equal(vlm[k], a[k]) for k in a)
+    assert all(v.dtype == torch.float32 for v in a.values())
+
+
+def test_resume_refuses_another_configuration(corpus, tmp_path, monkeypatch):
+    saved = pretrain._save_checkpoint
+
+    def save_then_die(*args, **kwargs):
+        saved(*args, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pretrain, "_save_checkpoint", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        pretrain_backbone(corpus, tmp_path / "run", CONFIG, geometry=TINY, progress=False)
+    monkeypatch.setattr(pretrain, "_save_checkpoint", saved)
+    other = PretrainConfig(**{**CONFIG.__dict__, "peak_lr": 1e-3})
+    with pytest.raises(Exception, match="different configuration"):
+        pretrain_backbone(corpus, tmp_path / "run", other, geometry=TINY, resume=True,
+                          progress=False)
+
+
+def test_bad_input_is_one_line_and_writes_nothing(corpus, tmp_path, capsys):
+    cases = [
+        ["--corpus", str(tmp_path / "missing"), "--out", str(tmp_path / "o1")],
+        ["--corpus", str(corpus), "--out", str(tmp_path / "o2"), "--resume"],
+        ["--corpus", str(corpus), "--out", str(tmp_path / "o3"), "--updates", "0"],
+    ]
+    for args in cases:
+        assert cli.main(["pretrain-backbone", *args]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("forcerft: error:") and "\n" not in err
+    assert not any((tmp_path / name).exists() for name in ("o1", "o2", "o3"))
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    (busy / "keep.txt").write_text("mine")
+    assert cli.main(["pretrain-backbone", "--corpus", str(corpus), "--out", str(busy)]) == 2
+    assert "not empty" in capsys.readouterr().err
+    assert sorted(p.name for p in busy.iterdir()) == ["keep.txt"]
+
+
+def test_standardizer_uses_only_entries_that_apply(corpus):
+    data = CorpusArrays(corpus, "train")
+    mean, std = data.standardizer()
+    lo, hi = data.layout["ink"]
+    wiping = data.mask[:, lo]
+    np.testing.assert_allclose(mean[lo:hi], data.targets[wiping, lo:hi].mean(0), atol=1e-6)
+    assert np.all(std > 0)
