@@ -196,7 +196,8 @@ def cmd_train_prior(args) -> int:
 
         init_from = source_name(args.init_from)
     config = SFTConfig(use_force=not args.no_force, steps=args.steps, seed=args.seed,
-                       init_from=init_from)
+                       init_from=init_from, backbone=args.backbone,
+                       freeze_vision_encoder=args.freeze_vision, gate_lr=args.gate_lr)
     if args.steps < 1:
         raise ForceRFTError("--steps must be at least 1")
     summary = train_prior(Path(args.dataset), Path(args.out), config, resume=args.resume,
@@ -359,6 +360,15 @@ def build_parser() -> argparse.ArgumentParser:
                        help="start from a plain SmolVLA checkpoint (a directory, or a hub id such "
                        "as lerobot/smolvla_base): its SmolVLA weights load, the force modules "
                        "start fresh with the gate closed; --resume needs the run's same value")
+    train.add_argument("--backbone", default="models/smolvlm2_tiny",
+                       help="the backbone a fresh prior starts from: a directory (e.g. one "
+                       "made by pretrain-backbone) or a hub id (default: models/smolvlm2_tiny)")
+    train.add_argument("--freeze-vision", action="store_true",
+                       help="keep the backbone's vision encoder frozen (lerobot's default for "
+                       "a pretrained VLM)")
+    train.add_argument("--gate-lr", type=float, metavar="LR",
+                       help="peak learning rate of the force gate alpha (default: R7's 1e-4 "
+                       "like every parameter)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(func=cmd_train_prior)
 

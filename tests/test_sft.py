@@ -70,3 +70,18 @@ def test_r7_interrupted_training_resumes_to_the_same_weights(plug_demos, tmp_pat
 def test_resume_needs_a_checkpoint(plug_demos, tmp_path):
     with pytest.raises(ForceRFTError, match="nothing to resume"):
         train_prior(plug_demos, tmp_path / "none", SFTConfig(steps=2), resume=True)
+
+
+def test_gate_learning_rate_is_a_group_of_its_own(plug_demos, tmp_path):
+    """The optional gate rate (a documented deviation from R7) moves alpha faster than R7's
+    rate does, on the same data and seed; without a gate it is refused."""
+    torch.set_num_threads(1)
+    alphas = {}
+    for name, gate_lr in (("r7", None), ("gate", 5e-2)):
+        config = SFTConfig(use_force=True, steps=3, warmup_steps=1, gate_lr=gate_lr)
+        train_prior(plug_demos, tmp_path / name, config, progress=False)
+        alphas[name] = float(_weights(tmp_path / name)[sft.GATE_PARAMETER])
+    assert abs(alphas["gate"]) > 10 * abs(alphas["r7"])
+    with pytest.raises(ForceRFTError, match="needs the force prior"):
+        train_prior(plug_demos, tmp_path / "sft", SFTConfig(use_force=False, steps=1,
+                                                            gate_lr=1e-2), progress=False)

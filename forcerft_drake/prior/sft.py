@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from forcerft_drake.errors import ForceRFTError
+from forcerft_drake.prior.backbone import TINY_BACKBONE
 from forcerft_drake.prior.demo_data import DemoChunks, PriorStats, open_demos
 
 TRAINING_DIR = "training"
@@ -42,6 +43,18 @@ class SFTConfig:
     # A plain SmolVLA checkpoint (directory or hub id) to start from instead of a fresh prior
     # (``forcerft_drake.prior.init_from``); part of the configuration, so --resume repeats it.
     init_from: str | None = None
+    # The backbone a fresh prior starts from (a repository-relative directory or a hub id).
+    backbone: str = TINY_BACKBONE
+    # lerobot's default for a pretrained VLM; measured both ways in docs/prior.md.
+    freeze_vision_encoder: bool = False
+    # A peak learning rate of its own for the force gate alpha (a deviation from R7 when
+    # set; docs/prior.md): at 1e-4 AdamW moves alpha by at most ~1e-4 an update.
+    gate_lr: float | None = None
+
+
+# Settings added after the first checkpoints were written: what those runs used.
+_OLDER_RUNS = {"init_from": None, "backbone": TINY_BACKBONE, "freeze_vision_encoder": False,
+               "gate_lr": None}
 
 
 def learning_rate(step: int, config: SFTConfig) -> float:
@@ -54,12 +67,24 @@ def learning_rate(step: int, config: SFTConfig) -> float:
         1 + math.cos(math.pi * progress))
 
 
+GATE_PARAMETER = "model.force_cross_attention.alpha"
+
+
 def _optimizer(policy, config: SFTConfig):
+    """AdamW (R7); with ``gate_lr`` the gate alpha is a group of its own whose rate follows
+    the same schedule scaled by gate_lr / peak_lr, without weight decay pulling it to 0."""
     c = policy.config
-    return torch.optim.AdamW(
-        [p for p in policy.parameters() if p.requires_grad], lr=config.peak_lr,
-        betas=tuple(c.optimizer_betas), eps=c.optimizer_eps,
-        weight_decay=c.optimizer_weight_decay)
+    named = [(n, p) for n, p in policy.named_parameters() if p.requires_grad]
+    groups = [{"params": [p for n, p in named if config.gate_lr is None
+                          or n != GATE_PARAMETER], "lr_scale": 1.0}]
+    if config.gate_lr is not None:
+        gate = [p for n, p in named if n == GATE_PARAMETER]
+        if not gate:
+            raise ForceRFTError("--gate-lr needs the force prior (no gate to train)")
+        groups.append({"params": gate, "lr_scale": config.gate_lr / config.peak_lr,
+                       "weight_decay": 0.0})
+    return torch.optim.AdamW(groups, lr=config.peak_lr, betas=tuple(c.optimizer_betas),
+                             eps=c.optimizer_eps, weight_decay=c.optimizer_weight_decay)
 
 
 def _save_checkpoint(out: Path, step: int, policy, optimizer, sampler, config: SFTConfig,
@@ -122,7 +147,9 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
     if checkpoint is None:
         stats = demos.statistics(task)
         if config.init_from is None:
-            policy = make_policy(make_prior_config(use_force=config.use_force))
+            policy = make_policy(make_prior_config(
+                use_force=config.use_force, backbone=config.backbone,
+                freeze_vision_encoder=config.freeze_vision_encoder))
         else:
             from forcerft_drake.prior.init_from import init_from_smolvla
 
@@ -131,7 +158,7 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
         start, losses = 0, []
     else:
         state = torch.load(checkpoint / "training_state.pt", weights_only=False)
-        saved = {"init_from": None, **state["config"]}  # runs from before --init-from
+        saved = {**_OLDER_RUNS, **state["config"]}
         if saved["init_from"] != config.init_from:
             # The checkpoint holds the weights, so the source is not read again; the flag must
             # still name the run's source, like every other setting of --resume.
@@ -162,7 +189,7 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
         for step in range(start, config.steps):
             tick = time.perf_counter()
             for group in optimizer.param_groups:
-                group["lr"] = learning_rate(step, config)
+                group["lr"] = learning_rate(step, config) * group.get("lr_scale", 1.0)
             indices = sampler.integers(0, demos.size, config.batch_size)
             batch = prepare_batch(policy, demos.batch(indices, stats))
             loss, info = policy.forward(batch)
