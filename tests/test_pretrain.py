@@ -42,7 +42,8 @@ def _weights(directory):
 def test_masked_loss_ignores_entries_that_do_not_apply():
     prediction, target = torch.zeros(2, 3), torch.tensor([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
     mask = torch.tensor([[True, False, False], [False, False, True]])
-    assert masked_loss(prediction, target, mask) == pytest.approx((1 + 36) / 2)
+    beta = pretrain.HUBER_BETA  # smooth L1: |error| - beta / 2 beyond beta
+    assert masked_loss(prediction, target, mask) == pytest.approx((1 + 6 - beta) / 2)
 
 
 def test_the_readout_sees_the_images_through_smolvla_s_prefix(corpus, tmp_path):
@@ -58,13 +59,33 @@ def test_the_readout_sees_the_images_through_smolvla_s_prefix(corpus, tmp_path):
     assert features.shape[:2] == pad.shape and features.shape[2] == 32
     # 2 images x (64 px / 8 px patches / shuffle 2)² = 16 tokens, 16 language, 1 state
     assert features.shape[1] == 2 * 16 + 16 + 1
-    out = probe(images, tasks)
+    out, logits, offsets = probe(images, tasks)
+    assert logits.shape == (2, 4, 16) and offsets.shape == (2, 4, 16, 2)
     flipped = {k: v.flip(-1) for k, v in images.items()}
-    assert not torch.allclose(out, probe(flipped, tasks))
+    assert not torch.allclose(out, probe(flipped, tasks)[0])
     trainable = {n for n, p in probe.named_parameters() if p.requires_grad}
     assert any("vision_model" in n for n in trainable)
     assert any("text_model.norm" in n for n in trainable)  # lerobot would freeze it
     assert not any("lm_expert" in n for n in trainable)
+
+
+def test_keypoint_token_and_offset_round_trip(tmp_path):
+    """A keypoint's token and in-token offset decode back to its pixel, so the dense loss's
+    target and the evaluation's read-out agree."""
+    from forcerft_drake.prior.backbone import build_tiny_backbone
+
+    build_tiny_backbone(tmp_path / "b", **TINY)
+    probe = BackboneProbe(str(tmp_path / "b"), TARGET_SIZE)
+    uv = torch.tensor([[[0.0, 0.0], [127.0, 127.0], [63.2, 17.9], [100.5, 3.0]]])
+    token, offset = probe.token_of(uv)
+    assert token.tolist() == [[0, 15, 1, 3]]  # 32 px tokens on a 4 x 4 grid
+    logits = torch.nn.functional.one_hot(token, 16).float()
+    offsets = torch.zeros(1, 4, 16, 2)
+    offsets[0, torch.arange(4), token[0]] = offset[0]
+    torch.testing.assert_close(probe.keypoint_pixels(logits, offsets), uv)
+    loss = pretrain.keypoint_loss(probe, logits * 50, offsets, uv, torch.ones(1, 4))
+    assert loss < 1e-3
+    assert pretrain.keypoint_loss(probe, logits * 50, offsets, uv + 20, torch.ones(1, 4)) > 1
 
 
 def test_interrupted_pretraining_resumes_to_the_same_backbone(corpus, tmp_path, monkeypatch):

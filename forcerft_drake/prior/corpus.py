@@ -483,9 +483,8 @@ class CorpusRenderer:
         images = []
         for key in ("ext", "wrist"):
             parent, X, cameras = self.cameras[key]
-            if key == "ext" and np.any(scene.ext_jitter):
-                j = scene.ext_jitter
-                X = RigidTransform(j[:3]) @ X @ RigidTransform(RollPitchYaw(j[3:]), [0, 0, 0])
+            if key == "ext":
+                X = _ext_camera(scene.ext_jitter)
             image = query.RenderColorImage(cameras[scene.light], parent, X)
             images.append(np.array(image.data[:, :, :3]))
         return images[0], images[1]
@@ -649,6 +648,50 @@ def load_corpus(corpus_dir, tasks: list[str] | None = None, split: str = "train"
     out["layout"] = {k: (s.start, s.stop) for k, s in TARGETS.items()}
     out["task_names"] = list(TASK_NAMES)
     return out
+
+
+# -- keypoints --------------------------------------------------------------------------------
+# Points whose pixel the labels determine exactly: (name, camera). The wrist camera is rigid
+# on the tool, so the fixture's TCP-frame offset fixes its pixel; the external camera is fixed
+# (up to the sample's recorded jitter), so base-frame positions fix theirs.
+KEYPOINTS = (("fixture", "ext"), ("tcp", "ext"), ("fixture", "wrist"), ("object", "wrist"))
+
+
+def _ext_camera(jitter) -> RigidTransform:
+    X = EXTERNAL_CAMERA_POSE
+    if np.any(jitter):
+        X = RigidTransform(jitter[:3]) @ X @ RigidTransform(RollPitchYaw(jitter[3:]), [0, 0, 0])
+    return X
+
+
+def keypoints(targets: np.ndarray, mask: np.ndarray, ext_jitter: np.ndarray,
+              size: int = IMAGE_SIZE) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel (column, row) of each of ``KEYPOINTS`` per sample, (N, 4, 2), and whether it
+    is known and inside the image, (N, 4). The held object's wrist pixel assumes the tool
+    points down (roll pi, pitch 0, yaw from ``tcp_in_base``), as every scene holds it."""
+    n = len(targets)
+    uv = np.full((n, len(KEYPOINTS), 2), np.nan)
+    tcp = targets[:, TARGETS["tcp_in_base"]]
+    in_base = targets[:, TARGETS["fixture_in_base"]]
+    fixture = tcp[:, :3] + in_base
+    obj = fixture - targets[:, TARGETS["fixture_in_object"]]
+    X_TC = X_GRIPPER_TCP.inverse() @ WRIST_CAMERA_POSE
+    for i in range(n):
+        X_ext = _ext_camera(ext_jitter[i])
+        uv[i, 0:2] = project(X_ext, EXTERNAL_CAMERA_FOV, size, size,
+                             np.stack([fixture[i], tcp[i, :3]]))
+        X_WT = RigidTransform(RollPitchYaw(np.pi, 0.0, np.arctan2(tcp[i, 3], tcp[i, 4])),
+                              tcp[i, :3])
+        X_WC = X_WT @ X_TC
+        uv[i, 2] = project(X_TC, WRIST_CAMERA_FOV, size, size,
+                           targets[i, TARGETS["fixture_in_tcp"]][None])[0]
+        uv[i, 3] = project(X_WC, WRIST_CAMERA_FOV, size, size, obj[i][None])[0]
+    known = np.stack([mask[:, TARGETS["fixture_in_base"]].all(1),
+                      mask[:, TARGETS["tcp_in_base"]].all(1),
+                      mask[:, TARGETS["fixture_in_tcp"]].all(1),
+                      mask[:, TARGETS["fixture_in_object"]].all(1)], axis=1)
+    inside = np.all(np.isfinite(uv) & (uv >= -0.5) & (uv < size - 0.5), axis=2)
+    return uv, known & inside
 
 
 # -- resolution --------------------------------------------------------------------------------

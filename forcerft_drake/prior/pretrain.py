@@ -11,12 +11,20 @@ path SmolVLA runs at inference (``embed_prefix`` and the VLM layers of
 regress the scene's geometry: where the fixture is relative to the TCP (in the TCP frame
 and in base-frame axes), its yaw relative to the tool (modulo the task's symmetry), the TCP
 pose, the in-hand offset of the held object, the gripper opening and the ink left on the
-board. A small attention-pooling readout (learned queries over P_i) feeds a linear head;
+board. A small attention-pooling readout (learned queries over P_i) feeds an MLP head;
 the readout is discarded after pretraining, so everything the prior later uses must sit in
 P_i and in the VLM's layers, whose keys and values SmolVLA's action expert attends to.
-The loss is the mean squared error of the standardized targets over the entries that apply
-to a sample's task. Augmentation: photometric only (brightness, contrast, colour gain and
-pixel noise per image), as the labels are geometric.
+The loss is the smooth-L1 error of the standardized targets over the entries that apply
+to a sample's task (L1 beyond ~1 mm of fixture offset, so millimetres still pull), plus a
+dense keypoint term on the image tokens of P_i: for the fixture and the TCP in the external
+image and the fixture and the held object in the wrist image (``corpus.KEYPOINTS``, pixels
+fixed by the labels), a softmax over the camera's tokens must pick the token the point
+falls in (cross-entropy) and that token must regress the point's offset within it (L1).
+This is the spatial-softmax keypoint objective of visuomotor pretraining (Levine et al.
+2016) on a transformer's tokens; without it, a first run of 1,000 updates with only the
+global readout left the fixture 13-22 mm off (docs/prior.md).
+Augmentation: photometric only (brightness, contrast, colour gain and pixel noise per
+image), as the labels are geometric.
 
 The state token that SmolVLA appends to the prefix is given a zero (mean) state here, so the
 backbone cannot read the answer from proprioception and must see it.
@@ -64,9 +72,10 @@ class PretrainConfig:
     weight_decay: float = 0.01
     grad_clip: float = 1.0
     checkpoint_every: int = 250
-    eval_every: int = 1_000
+    eval_every: int = 500
     eval_samples: int = 600
     queries: int = 8
+    keypoint_weight: float = 1.0
     seed: int = 0
     # Photometric augmentation (per image): brightness +-, contrast +-, colour gain +-, noise.
     augment: dict = field(default_factory=lambda: {"brightness": 0.08, "contrast": 0.15,
@@ -110,6 +119,17 @@ class BackboneProbe(nn.Module):
         self.norm = nn.LayerNorm(width)
         self.head = nn.Sequential(nn.Linear(queries * width, 512), nn.SiLU(),
                                   nn.Linear(512, target_dim))
+        from forcerft_drake.prior.corpus import KEYPOINTS
+
+        vision = vlm.config.vision_config
+        self.grid = vision.image_size // vision.patch_size // vlm.config.scale_factor
+        self.image_size = vision.image_size
+        # Per camera: a logit and a (column, row) offset for each of its keypoints.
+        self.cameras = ("ext", "wrist")
+        self.keypoint_slots = [[k for k, (_, cam) in enumerate(KEYPOINTS) if cam == camera]
+                               for camera in self.cameras]
+        self.keypoint_heads = nn.ModuleList(nn.Linear(width, 3 * len(slots))
+                                            for slots in self.keypoint_slots)
 
     @property
     def vlm(self) -> nn.Module:
@@ -142,12 +162,47 @@ class BackboneProbe(nn.Module):
             inputs_embeds=[embs, None], use_cache=True)  # prefill: as at inference
         return outputs[0], pad
 
-    def forward(self, images: dict[str, Tensor], tasks: list[str]) -> Tensor:
+    def forward(self, images: dict[str, Tensor], tasks: list[str]
+                ) -> tuple[Tensor, Tensor, Tensor]:
+        """The global targets (B, T), and per keypoint (``corpus.KEYPOINTS``) the logits
+        over its camera's tokens (B, K, n) and the offsets within each token (B, K, n, 2,
+        in token units from the token's centre)."""
         features, pad = self.prefix(images, tasks)
         queries = self.queries[None].expand(features.shape[0], -1, -1)
         pooled, _ = self.pool(queries, features, features, key_padding_mask=~pad,
                               need_weights=False)
-        return self.head(self.norm(pooled).flatten(1))
+        n = self.grid * self.grid
+        logits, offsets = [None] * 4, [None] * 4
+        for c, (slots, head) in enumerate(zip(self.keypoint_slots, self.keypoint_heads,
+                                              strict=True)):
+            # P_i begins with the cameras' image tokens, in config order (embed_prefix).
+            out = head(features[:, c * n:(c + 1) * n])  # (B, n, 3 * k)
+            for j, k in enumerate(slots):
+                logits[k] = out[..., 3 * j]
+                offsets[k] = out[..., 3 * j + 1:3 * j + 3]
+        return (self.head(self.norm(pooled).flatten(1)), torch.stack(logits, 1),
+                torch.stack(offsets, 1))
+
+    def token_of(self, uv: Tensor) -> tuple[Tensor, Tensor]:
+        """The token index of 128 px pixel coordinates (..., 2) and the offset from its
+        centre in token units; pixels scale to the backbone's image size as SmolVLA's
+        resize does."""
+        from forcerft_drake.prior.corpus import IMAGE_SIZE
+
+        cell = IMAGE_SIZE / self.grid
+        scaled = (uv + 0.5) / cell  # continuous token coordinates, (0, grid)
+        index = scaled.floor().clamp(0, self.grid - 1)
+        token = (index[..., 1] * self.grid + index[..., 0]).long()
+        return token, scaled - index - 0.5
+
+    def keypoint_pixels(self, logits: Tensor, offsets: Tensor) -> Tensor:
+        """Predicted pixels (B, K, 2): the most likely token's centre plus its offset."""
+        from forcerft_drake.prior.corpus import IMAGE_SIZE
+
+        token = logits.argmax(-1)
+        offset = torch.gather(offsets, 2, token[..., None, None].expand(-1, -1, 1, 2))[:, :, 0]
+        index = torch.stack([token % self.grid, token // self.grid], -1).float()
+        return (index + 0.5 + offset) * (IMAGE_SIZE / self.grid) - 0.5
 
 
 def augment(images: Tensor, generator: torch.Generator, settings: dict) -> Tensor:
@@ -187,6 +242,10 @@ class CorpusArrays:
         self.mask = data["mask"].astype(bool)
         self.task = data["task"].astype(int)
         self.layout = data["layout"]
+        from forcerft_drake.prior.corpus import keypoints
+
+        self.uv, self.uv_valid = keypoints(self.targets, self.mask, data["ext_jitter"])
+        self.uv = np.nan_to_num(self.uv).astype(np.float32)
         self.task_names = list(data["task_names"])
         self.instructions = [TASKS[name].instruction for name in self.task_names]
         self.size = len(self.task)
@@ -207,11 +266,34 @@ class CorpusArrays:
                 [self.instructions[k] for k in self.task[indices]],
                 self.targets[indices], self.mask[indices])
 
+    def keypoint_batch(self, indices) -> tuple[Tensor, Tensor]:
+        indices = np.sort(np.asarray(indices))
+        return torch.from_numpy(self.uv[indices]), torch.from_numpy(self.uv_valid[indices])
+
+
+HUBER_BETA = 0.02  # std units: quadratic only below ~1 mm of the fixture's lateral spread
+
 
 def masked_loss(prediction: Tensor, target: Tensor, mask: Tensor) -> Tensor:
-    """Mean squared error of standardized targets over the entries that apply."""
-    error = (prediction - target).square() * mask
+    """Smooth-L1 of standardized targets over the entries that apply.
+
+    The fixture spreads over ~+-8 cm, so a 1 mm error is ~0.02 std: a squared error would
+    stop pulling long before millimetres; an L1-like loss keeps the same pull down to there."""
+    error = torch.nn.functional.smooth_l1_loss(prediction, target, reduction="none",
+                                               beta=HUBER_BETA) * mask
     return error.sum() / mask.sum().clamp(min=1)
+
+
+def keypoint_loss(probe: BackboneProbe, logits: Tensor, offsets: Tensor, uv: Tensor,
+                  valid: Tensor) -> Tensor:
+    """Cross-entropy of the token each keypoint falls in plus the L1 error of its offset
+    within that token, averaged over the keypoints that are known and in view."""
+    token, offset = probe.token_of(uv)
+    ce = torch.nn.functional.cross_entropy(logits.flatten(0, 1), token.flatten(),
+                                           reduction="none").view(token.shape)
+    chosen = torch.gather(offsets, 2, token[..., None, None].expand(-1, -1, 1, 2))[:, :, 0]
+    l1 = (chosen - offset).abs().sum(-1)
+    return ((ce + l1) * valid).sum() / valid.sum().clamp(min=1)
 
 
 # -- checkpoints --------------------------------------------------------------------------------
@@ -251,16 +333,20 @@ NEAR_HEIGHT = 0.08  # m: ... and at most 80 mm above it (the prior's final appro
 def evaluate(probe: BackboneProbe, data: CorpusArrays, mean: np.ndarray, std: np.ndarray,
              samples: int | None = None, batch_size: int = 50) -> dict:
     """Held-out errors in physical units: the median absolute error per target group, and
-    the lateral (x, y in the TCP frame) fixture error near and far from the fixture."""
+    the fixture error in the TCP frame, lateral (x, y) and vertical (z), near and far from
+    the fixture."""
     probe.eval()
     count = data.size if samples is None else min(samples, data.size)
     indices = np.linspace(0, data.size - 1, count).round().astype(int)
-    predictions = []
+    predictions, pixels = [], []
     for start in range(0, count, batch_size):
         images, tasks, _, _ = data.batch(indices[start:start + batch_size])
-        predictions.append(probe(images, tasks).numpy() * std + mean)
+        global_out, logits, offsets = probe(images, tasks)
+        predictions.append(global_out.numpy() * std + mean)
+        pixels.append(probe.keypoint_pixels(logits, offsets).numpy())
     probe.train()
     predicted = np.concatenate(predictions)
+    pixel_error = np.linalg.norm(np.concatenate(pixels) - data.uv[indices], axis=-1)
     truth, mask = data.targets[indices], data.mask[indices]
     report: dict = {"samples": int(count), "median_abs_error": {}}
     for name, (lo, hi) in data.layout.items():
@@ -272,15 +358,27 @@ def evaluate(probe: BackboneProbe, data: CorpusArrays, mean: np.ndarray, std: np
     lo, hi = data.layout["fixture_in_tcp"]
     rel = truth[:, lo:hi]
     lateral = np.linalg.norm(predicted[:, lo:lo + 2] - rel[:, :2], axis=1)
+    vertical = np.abs(predicted[:, lo + 2] - rel[:, 2])  # the board's height for wiping
     near = (np.linalg.norm(rel[:, :2], axis=1) <= NEAR_LATERAL) & (np.abs(rel[:, 2])
                                                                     <= NEAR_HEIGHT)
     for label, rows in (("near", near), ("far", ~near)):
         for k, task in enumerate(data.task_names):
             pick = rows & (data.task[indices] == k) & mask[:, lo:hi].all(1)
             if pick.any():
-                report.setdefault(f"fixture_lateral_mm_{label}", {})[task] = {
-                    "median": float(np.median(lateral[pick]) * 1e3),
-                    "p90": float(np.percentile(lateral[pick], 90) * 1e3),
+                for kind, error in (("lateral", lateral), ("vertical", vertical)):
+                    report.setdefault(f"fixture_{kind}_mm_{label}", {})[task] = {
+                        "median": float(np.median(error[pick]) * 1e3),
+                        "p90": float(np.percentile(error[pick], 90) * 1e3),
+                        "n": int(pick.sum())}
+    from forcerft_drake.prior.corpus import KEYPOINTS
+
+    for k, (point, camera) in enumerate(KEYPOINTS):
+        for label, rows in (("near", near), ("all", np.ones_like(near))):
+            pick = rows & data.uv_valid[indices, k]
+            if pick.any():
+                report.setdefault(f"keypoint_px_{label}", {})[f"{point}@{camera}"] = {
+                    "median": float(np.median(pixel_error[pick, k])),
+                    "p90": float(np.percentile(pixel_error[pick, k], 90)),
                     "n": int(pick.sum())}
     return report
 
@@ -346,11 +444,15 @@ def pretrain_backbone(corpus_dir: Path, out: Path, config: PretrainConfig,
             tick = time.perf_counter()
             for group in optimizer.param_groups:
                 group["lr"] = learning_rate(step, config)
-            images, tasks, target, mask = train.batch(
-                sampler.integers(0, train.size, config.batch_size))
+            picked = sampler.integers(0, train.size, config.batch_size)
+            images, tasks, target, mask = train.batch(picked)
+            uv, visible = train.keypoint_batch(picked)
             images = {k: augment(v, generator, config.augment) for k, v in images.items()}
             target = (torch.from_numpy(target) - mean_t) / std_t
-            loss = masked_loss(probe(images, tasks), target, torch.from_numpy(mask))
+            predicted, logits, offsets = probe(images, tasks)
+            loss = (masked_loss(predicted, target, torch.from_numpy(mask))
+                    + config.keypoint_weight * keypoint_loss(probe, logits, offsets, uv,
+                                                              visible))
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(probe.trainable(), config.grad_clip)
@@ -372,7 +474,7 @@ def pretrain_backbone(corpus_dir: Path, out: Path, config: PretrainConfig,
                                   "evaluations": evaluations})
     report = evaluate(probe, val, mean, std)
     summary = {
-        "objective": "masked MSE of standardized scene targets from P_i (see "
+        "objective": "masked smooth-L1 of standardized scene targets from P_i (see "
                      "forcerft_drake/prior/pretrain.py)",
         **settings, "train_samples": train.size, "val_samples": val.size,
         "target_mean": mean.tolist(), "target_std": std.tolist(),
@@ -387,7 +489,9 @@ def pretrain_backbone(corpus_dir: Path, out: Path, config: PretrainConfig,
 
 def _near_summary(report: dict) -> str:
     near = report.get("fixture_lateral_mm_near", {})
-    return ", ".join(f"{task} {v['median']:.2f}" for task, v in near.items()) or "-"
+    text = ", ".join(f"{task} {v['median']:.2f}" for task, v in near.items()) or "-"
+    wrist = report.get("keypoint_px_near", {}).get("fixture@wrist")
+    return text + (f"; wrist fixture keypoint {wrist['median']:.2f} px" if wrist else "")
 
 
 def export_backbone(probe: BackboneProbe, untrained: Path, out: Path, summary: dict) -> None:
