@@ -1,15 +1,34 @@
 #!/usr/bin/env bash
-# Reproduces the shipped priors (models/priors/<task>/{force_prior,smolvla_sft}): 50 scripted
-# demonstrations per task (seeds from 0), then SFT of the force prior and of the SmolVLA-SFT
-# baseline (R7: 10,000 updates each), then copies the final checkpoints into models/priors.
-# Resumable: finished datasets and checkpoints are kept, an interrupted SFT run resumes.
+# Reproduces the shipped priors from nothing (issue 10):
+#   1. the rendered corpus (20,000 scenes per task, seeds from 200000),
+#   2. the station backbone pretrained on it, copied to models/smolvlm2_station,
+#   3. 50 scripted demonstrations per task (seeds from 0),
+#   4. SFT of the force prior and of the SmolVLA-SFT baseline from that backbone (R7:
+#      10,000 updates each), copied to models/priors/<task>/{force_prior,smolvla_sft}.
+# Resumable: every step keeps what it finished; an interrupted corpus, pretraining or SFT
+# continues where it stopped. Progress bars show on the terminal.
 # Usage: bash scripts/train_priors.sh [WORKDIR=runs] [TASK...]
+# Environment: SFT_FLAGS (e.g. "--freeze-vision") are passed to every train-prior.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 work=${1:-runs}
 shift $(( $# > 0 ? 1 : 0 ))
 tasks=${*:-plug_insertion ring_on_peg wiping}
 export OMP_NUM_THREADS=1
+forcerft=.venv/bin/forcerft
+backbone=models/smolvlm2_station
+
+$forcerft render-corpus --out "$work/corpus" --samples-per-task 20000
+if [ ! -f "$work/backbone/model.safetensors" ]; then
+  resume=""; [ -f "$work/backbone/training/latest" ] && resume="--resume"
+  $forcerft pretrain-backbone --corpus "$work/corpus" --out "$work/backbone" --updates 4000 $resume
+fi
+mkdir -p "$backbone"
+for f in config.json model.safetensors pretrain.json processor_config.json tokenizer.json \
+         tokenizer_config.json; do
+  cp "$work/backbone/$f" "$backbone/"
+done
+
 for task in $tasks; do
   demos="$work/demos/$task"
   if [ ! -f "$demos/forcerft_demos.json" ]; then
@@ -17,14 +36,16 @@ for task in $tasks; do
       echo "train_priors: $demos is an unfinished collection; remove it to record again" >&2
       exit 1
     fi
-    .venv/bin/forcerft collect-demos --task "$task" --episodes 50 --out "$demos" --quiet
+    $forcerft collect-demos --task "$task" --episodes 50 --out "$demos"
   fi
   for kind in force_prior smolvla_sft; do
     ckpt="$work/priors/$task/$kind"
     flag=""; [ "$kind" = smolvla_sft ] && flag="--no-force"
     if [ ! -f "$ckpt/model.safetensors" ]; then
       resume=""; [ -f "$ckpt/training/latest" ] && resume="--resume"
-      .venv/bin/forcerft train-prior --dataset "$demos" --out "$ckpt" $flag $resume --quiet
+      # shellcheck disable=SC2086
+      $forcerft train-prior --dataset "$demos" --out "$ckpt" --backbone "$backbone" $flag \
+        ${SFT_FLAGS:-} $resume
     fi
     mkdir -p "models/priors/$task/$kind"
     cp "$ckpt/config.json" "$ckpt/model.safetensors" "$ckpt/forcerft_prior.json" \
