@@ -230,3 +230,44 @@ def test_mm_per_pixel():
     assert 1.4 < wrist["columns"] < wrist["rows"] < 2.2
     lo, hi = figures["ext_workspace"]["rows"]
     assert 5 < lo < hi < 12
+
+
+@pytest.mark.parametrize("task_name", TASK_NAMES)
+def test_keypoints_are_where_the_cameras_see_the_points(task_name):
+    """The keypoint pixels computed from a sample's labels equal the projection of the
+    fixture and the held object through the rendered scene's own camera poses."""
+    from forcerft_drake.prior.corpus import (
+        KEYPOINTS,
+        _ext_camera,
+        fixture_point,
+        keypoints,
+        sample_scene,
+    )
+    from forcerft_drake.stations.cameras import project
+    from forcerft_drake.stations.sim_station import (
+        EXTERNAL_CAMERA_FOV,
+        WRIST_CAMERA_FOV,
+        WRIST_CAMERA_POSE,
+    )
+
+    task = make_task(task_name)
+    renderer = CorpusRenderer(task)
+    arm = ArmModel()
+    checked = 0
+    for seed in range(CORPUS_SEED, CORPUS_SEED + 6):
+        scene, targets, mask, _ = sample_scene(task, seed, arm, lights=0)
+        uv, valid = keypoints(targets[None], mask[None], scene.ext_jitter[None])
+        renderer.render(scene)
+        plant, pc = renderer.plant, renderer.plant_context
+        X_WC = plant.EvalBodyPoseInWorld(pc, plant.GetBodyByName("gripper_base")) \
+            @ WRIST_CAMERA_POSE
+        fixture = next(name for name in scene.poses if name != task.held_object)
+        F = fixture_point(task, scene.poses[fixture])
+        truth = {("fixture", "wrist"): project(X_WC, WRIST_CAMERA_FOV, 128, 128, F[None])[0]}
+        truth[("fixture", "ext")] = project(_ext_camera(scene.ext_jitter), EXTERNAL_CAMERA_FOV,
+                                            128, 128, F[None])[0]
+        for k, name in enumerate(KEYPOINTS):
+            if name in truth and valid[0, k]:
+                np.testing.assert_allclose(uv[0, k], truth[name], atol=0.05)
+                checked += 1
+    assert checked >= 6
