@@ -1,13 +1,15 @@
 """Prior benchmarks (issue 3): chunk latency of each shipped prior and the SFT update time.
 
     .venv/bin/python scripts/benchmark_prior.py [--chunks 30] [--updates 40] \
-        [--dataset runs/demos/plug_insertion]
+        [--dataset runs/demos/plug_insertion] [--backbone DIR [--freeze-vision]]
 
 With one torch thread: the median wall time of one 50 x 7 chunk (10 Euler steps, R7) from a
 real station observation, for every checkpoint under models/priors/; the median time of one
 batch-4 SFT update (data assembly, forward, backward, AdamW) when a dataset is given; and the
-full-training wall times the shipped checkpoints recorded. Prints the 1-minute load average
-too: on two shared cores, other processes inflate every figure.
+full-training wall times the shipped checkpoints recorded. With ``--backbone`` it times
+untrained priors on that backbone instead (latency does not depend on the weights), and the
+update with it (``--freeze-vision``: lerobot's frozen vision encoder). Prints the 1-minute
+load average too: on two shared cores, other processes inflate every figure.
 """
 
 from __future__ import annotations
@@ -54,15 +56,41 @@ def chunk_latency(checkpoint: Path, chunks: int) -> float:
     return statistics.median(times)
 
 
-def update_time(dataset: Path, use_force: bool, updates: int) -> float:
+def fresh_chunk_latency(backbone: str, use_force: bool, chunks: int) -> float:
+    """The chunk latency of an untrained prior on ``backbone``: timing does not depend on
+    the weights, so a backbone can be judged before any SFT."""
+    from forcerft_drake.prior.factory import make_policy, make_prior_config
+    from forcerft_drake.prior.processor_force_smolvla import prepare_batch
+
+    policy = make_policy(make_prior_config(use_force=use_force, backbone=backbone)).eval()
+    obs = observation("plug_insertion")
+    raw = {"observation.state": torch.zeros(1, 7), "observation.wrench": torch.zeros(1, 6),
+           "task": [obs["instruction"]]}
+    for camera, key in zip(("camera_ext", "camera_wrist"), policy.config.image_features,
+                           strict=True):
+        raw[key] = torch.from_numpy(obs["images"][camera].transpose(2, 0, 1).copy())[None] / 255
+    times = []
+    for _ in range(chunks + 1):
+        tick = time.perf_counter()
+        with torch.inference_mode():
+            policy.predict_action_chunk(prepare_batch(policy, raw))
+        times.append(time.perf_counter() - tick)
+    return statistics.median(times[1:])
+
+
+def update_time(dataset: Path, use_force: bool, updates: int, backbone: str | None = None,
+                freeze_vision: bool = False) -> float:
     from forcerft_drake.prior.demo_data import DemoChunks, open_demos
     from forcerft_drake.prior.factory import make_policy, make_prior_config
     from forcerft_drake.prior.processor_force_smolvla import prepare_batch
 
     demos = DemoChunks(open_demos(dataset))
     stats = demos.statistics("benchmark")
-    policy = make_policy(make_prior_config(use_force=use_force))
-    optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-4)
+    extra = {"backbone": backbone} if backbone else {}
+    policy = make_policy(make_prior_config(use_force=use_force,
+                                           freeze_vision_encoder=freeze_vision, **extra))
+    optimizer = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad],
+                                  lr=1e-4)
     rng = np.random.default_rng(0)
     times = []
     for _ in range(updates + 3):
@@ -81,10 +109,19 @@ def main() -> None:
     parser.add_argument("--chunks", type=int, default=30)
     parser.add_argument("--updates", type=int, default=40)
     parser.add_argument("--dataset", type=Path, help="demonstrations for the update timing")
+    parser.add_argument("--backbone", help="time fresh priors on this backbone instead of "
+                        "the shipped checkpoints (e.g. models/smolvlm2_station)")
+    parser.add_argument("--freeze-vision", action="store_true",
+                        help="update timing with the vision encoder frozen")
     args = parser.parse_args()
     torch.set_num_threads(1)
     print(f"load average (1 min) at start: {os.getloadavg()[0]:.2f}")
-    for checkpoint in sorted(PRIORS_DIR.glob("*/*/config.json")):
+    if args.backbone:
+        for use_force in (True, False):
+            name = "force_prior" if use_force else "smolvla_sft"
+            latency = fresh_chunk_latency(args.backbone, use_force, args.chunks)
+            print(f"{args.backbone} {name}: chunk {1000 * latency:.1f} ms")
+    for checkpoint in ([] if args.backbone else sorted(PRIORS_DIR.glob("*/*/config.json"))):
         path = checkpoint.parent
         latency = chunk_latency(path, args.chunks)
         info = json.loads((path / "forcerft_prior.json").read_text()).get("training", {})
@@ -97,8 +134,10 @@ def main() -> None:
     if args.dataset:
         for use_force in (True, False):
             name = "force_prior" if use_force else "smolvla_sft"
-            print(f"SFT update {name}: "
-                  f"{1000 * update_time(args.dataset, use_force, args.updates):.1f} ms median")
+            median = update_time(args.dataset, use_force, args.updates, args.backbone,
+                                 args.freeze_vision)
+            print(f"SFT update {name}{' (vision frozen)' if args.freeze_vision else ''}: "
+                  f"{1000 * median:.1f} ms median")
     print(f"load average (1 min) at end: {os.getloadavg()[0]:.2f}")
 
 
