@@ -78,3 +78,31 @@ def test_build_tiny_backbone_rejects_an_impossible_patch_grid(tmp_path):
     """R5: the image must split into a patch grid that pixel shuffle can merge."""
     with pytest.raises(ValueError, match="patch_size"):
         build_tiny_backbone(tmp_path, image_size=60)
+
+
+def test_the_shipped_station_backbone_is_what_a_fresh_prior_starts_from():
+    """models/smolvlm2_station: the geometry of STATION_GEOMETRY, float32 weights, its
+    pretraining report with held-out errors, and a fresh prior built on it carries exactly
+    those weights (factory.make_policy)."""
+    import torch
+    from safetensors.torch import load_file
+
+    from forcerft_drake.prior.backbone import REPO_ROOT, STATION_BACKBONE, STATION_GEOMETRY
+    from forcerft_drake.prior.factory import make_policy, make_prior_config
+
+    root = REPO_ROOT / STATION_BACKBONE
+    config = json.loads((root / "config.json").read_text())
+    vision, text = config["vision_config"], config["text_config"]
+    assert (vision["image_size"], vision["patch_size"], vision["hidden_size"],
+            vision["num_hidden_layers"]) == tuple(STATION_GEOMETRY[k] for k in (
+                "image_size", "patch_size", "vision_width", "vision_layers"))
+    assert (text["hidden_size"], text["num_hidden_layers"]) == (
+        STATION_GEOMETRY["text_width"], STATION_GEOMETRY["text_layers"])
+    report = json.loads((root / "pretrain.json").read_text())
+    assert report["held_out"]["fixture_lateral_mm_near"]["plug_insertion"]["n"] > 0
+    weights = load_file(str(root / "model.safetensors"))
+    assert all(v.dtype == torch.float32 for v in weights.values())
+    assert (root / "model.safetensors").stat().st_size < 60e6
+    vlm = make_policy(make_prior_config(use_force=True, backbone=STATION_BACKBONE)
+                      ).model.vlm_with_expert.vlm.state_dict()
+    assert all(torch.equal(vlm[k], weights[k]) for k in weights)
