@@ -55,3 +55,53 @@ def write_atomic(path: Path, data: bytes | str) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+# -- checkpoints of long jobs (SFT, pretraining) ---------------------------------------------
+CHECKPOINTS, LATEST = "training", "latest"
+
+
+def latest_checkpoint(out: Path, state_file: str) -> Path | None:
+    """The checkpoint ``out/training/latest`` names, if it is complete (has ``state_file``)."""
+    marker = Path(out) / CHECKPOINTS / LATEST
+    if not marker.is_file():
+        return None
+    path = Path(out) / CHECKPOINTS / marker.read_text().strip()
+    return path if (path / state_file).is_file() else None
+
+
+def start_or_resume(out: Path, final_file: str, state_file: str, resume: bool,
+                    holds: str) -> Path | None:
+    """The checkpoint a long job continues from (None: it starts afresh), after the checks
+    every such job makes: a finished ``out`` is never touched, ``resume`` needs a
+    checkpoint, and a fresh start needs ``out`` absent or empty."""
+    out = Path(out)
+    if (out / final_file).exists():
+        raise ForceRFTError(f"{out} already holds {holds}")
+    checkpoint = latest_checkpoint(out, state_file) if resume else None
+    if resume and checkpoint is None:
+        raise ForceRFTError(f"{out}: nothing to resume (no {CHECKPOINTS}/{LATEST})")
+    if not resume and out.exists() and any(out.iterdir()):
+        raise ForceRFTError(f"output directory {out} already exists and is not empty "
+                            "(use --resume to continue an interrupted run)")
+    return checkpoint
+
+
+def publish_checkpoint(out: Path, step: int, state_file: str, write) -> None:
+    """``write(directory)`` fills a fresh temporary directory, which is renamed into place
+    as ``step_NNNNNN``; then ``latest`` names it and the previous checkpoint goes. A crash
+    leaves the previous or the new checkpoint, never half of one."""
+    import shutil
+
+    root = Path(out) / CHECKPOINTS
+    root.mkdir(parents=True, exist_ok=True)
+    name = f"step_{step:06d}"
+    tmp = root / f".{name}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    write(tmp)
+    os.replace(tmp, root / name)
+    previous = latest_checkpoint(out, state_file)
+    write_atomic(root / LATEST, name)
+    if previous is not None and previous.name != name:
+        shutil.rmtree(previous, ignore_errors=True)

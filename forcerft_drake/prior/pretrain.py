@@ -54,10 +54,11 @@ import torch
 from torch import Tensor, nn
 
 from forcerft_drake.errors import ForceRFTError
+from forcerft_drake.outputs import CHECKPOINTS, publish_checkpoint, start_or_resume
 from forcerft_drake.prior.backbone import BACKBONE_FILES, build_tiny_backbone
 
-TRAINING_DIR = "training"
-LATEST = "latest"
+TRAINING_DIR = CHECKPOINTS
+STATE_FILE = "state.pt"
 PRETRAIN_FILE = "pretrain.json"
 WEIGHTS_FILE = "model.safetensors"
 
@@ -297,31 +298,15 @@ def keypoint_loss(probe: BackboneProbe, logits: Tensor, offsets: Tensor, uv: Ten
 
 
 # -- checkpoints --------------------------------------------------------------------------------
-def _latest(out: Path) -> Path | None:
-    marker = out / TRAINING_DIR / LATEST
-    if not marker.is_file():
-        return None
-    path = out / TRAINING_DIR / marker.read_text().strip()
-    return path if (path / "state.pt").is_file() else None
-
-
 def _save_checkpoint(out: Path, step: int, probe: BackboneProbe, optimizer, sampler,
                      generator: torch.Generator, extra: dict) -> None:
-    from forcerft_drake.outputs import write_atomic
+    def write(directory: Path) -> None:
+        torch.save({"step": step, "probe": probe.state_dict(),
+                    "optimizer": optimizer.state_dict(), "torch_rng": torch.get_rng_state(),
+                    "augment_rng": generator.get_state(),
+                    "sampler": sampler.bit_generator.state, **extra}, directory / STATE_FILE)
 
-    root = out / TRAINING_DIR
-    name = f"step_{step:06d}"
-    tmp = root / f".{name}.tmp"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    torch.save({"step": step, "probe": probe.state_dict(), "optimizer": optimizer.state_dict(),
-                "torch_rng": torch.get_rng_state(), "augment_rng": generator.get_state(),
-                "sampler": sampler.bit_generator.state, **extra}, tmp / "state.pt")
-    os.replace(tmp, root / name)
-    previous = _latest(out)
-    write_atomic(root / LATEST, name)
-    if previous is not None and previous.name != name:
-        shutil.rmtree(previous, ignore_errors=True)
+    publish_checkpoint(out, step, STATE_FILE, write)
 
 
 # -- evaluation -----------------------------------------------------------------------------------
@@ -397,21 +382,15 @@ def pretrain_backbone(corpus_dir: Path, out: Path, config: PretrainConfig,
     started = time.perf_counter()
     out, corpus_dir = Path(out), Path(corpus_dir)
     geometry = dict(STATION_GEOMETRY if geometry is None else geometry)
-    if (out / WEIGHTS_FILE).exists():
-        raise ForceRFTError(f"{out} already holds a pretrained backbone")
-    checkpoint = _latest(out) if resume else None
-    if resume and checkpoint is None:
-        raise ForceRFTError(f"{out}: nothing to resume (no {TRAINING_DIR}/{LATEST})")
-    if not resume and out.exists() and any(out.iterdir()):
-        raise ForceRFTError(f"output directory {out} already exists and is not empty "
-                            "(use --resume to continue an interrupted run)")
+    checkpoint = start_or_resume(out, WEIGHTS_FILE, STATE_FILE, resume,
+                                 "a pretrained backbone")
     train, val = CorpusArrays(corpus_dir, "train"), CorpusArrays(corpus_dir, "val")
     # JSON-shaped, so that the copy in a checkpoint compares equal after a reload.
     settings = json.loads(json.dumps({"config": asdict(config), "geometry": geometry,
                                       "corpus": str(corpus_dir), "layout": train.layout}))
     untrained = out / TRAINING_DIR / "untrained_backbone"
     if checkpoint is not None:
-        state = torch.load(checkpoint / "state.pt", weights_only=False)
+        state = torch.load(checkpoint / STATE_FILE, weights_only=False)
         if state["settings"] != settings:
             raise ForceRFTError(f"{out}: --resume with a different configuration, geometry "
                                 "or corpus")

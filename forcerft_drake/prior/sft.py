@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
 import time
 from dataclasses import asdict, dataclass
@@ -22,11 +21,12 @@ import numpy as np
 import torch
 
 from forcerft_drake.errors import ForceRFTError
+from forcerft_drake.outputs import CHECKPOINTS, publish_checkpoint, start_or_resume
 from forcerft_drake.prior.backbone import TINY_BACKBONE
 from forcerft_drake.prior.demo_data import DemoChunks, PriorStats, open_demos
 
-TRAINING_DIR = "training"
-LATEST = "latest"
+TRAINING_DIR = CHECKPOINTS
+STATE_FILE = "training_state.pt"
 FINAL_MARKER = "model.safetensors"
 
 
@@ -89,32 +89,17 @@ def _optimizer(policy, config: SFTConfig):
 
 def _save_checkpoint(out: Path, step: int, policy, optimizer, sampler, config: SFTConfig,
                      stats: PriorStats, losses: list[float]) -> None:
-    from forcerft_drake.outputs import write_atomic
     from forcerft_drake.prior.factory import save_policy
 
-    root = out / TRAINING_DIR
-    root.mkdir(parents=True, exist_ok=True)
-    name = f"step_{step:06d}"
-    tmp = root / f".{name}.tmp"
-    shutil.rmtree(tmp, ignore_errors=True)
-    save_policy(policy, tmp)
-    stats.save(tmp)
-    torch.save({"step": step, "optimizer": optimizer.state_dict(),
-                "torch_rng": torch.get_rng_state(), "sampler": sampler.bit_generator.state,
-                "losses": losses, "config": asdict(config)}, tmp / "training_state.pt")
-    os.replace(tmp, root / name)
-    previous = _latest(out)
-    write_atomic(root / LATEST, name)
-    if previous is not None and previous.name != name:
-        shutil.rmtree(previous, ignore_errors=True)
+    def write(directory: Path) -> None:
+        save_policy(policy, directory)
+        stats.save(directory)
+        torch.save({"step": step, "optimizer": optimizer.state_dict(),
+                    "torch_rng": torch.get_rng_state(),
+                    "sampler": sampler.bit_generator.state, "losses": losses,
+                    "config": asdict(config)}, directory / STATE_FILE)
 
-
-def _latest(out: Path) -> Path | None:
-    marker = out / TRAINING_DIR / LATEST
-    if not marker.is_file():
-        return None
-    path = out / TRAINING_DIR / marker.read_text().strip()
-    return path if (path / "training_state.pt").is_file() else None
+    publish_checkpoint(out, step, STATE_FILE, write)
 
 
 def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = False,
@@ -128,14 +113,7 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
 
     started = time.perf_counter()
     out = Path(out)
-    if (out / FINAL_MARKER).exists():
-        raise ForceRFTError(f"{out} already holds a trained prior")
-    checkpoint = _latest(out) if resume else None
-    if resume and checkpoint is None:
-        raise ForceRFTError(f"{out}: nothing to resume (no {TRAINING_DIR}/{LATEST})")
-    if not resume and out.exists() and any(out.iterdir()):
-        raise ForceRFTError(f"output directory {out} already exists and is not empty "
-                            "(use --resume to continue an interrupted run)")
+    checkpoint = start_or_resume(out, FINAL_MARKER, STATE_FILE, resume, "a trained prior")
     demos = DemoChunks(open_demos(dataset_dir))
     task = json.loads((Path(dataset_dir) / "meta" / "info.json").read_text()).get(
         "robot_type", "")
@@ -157,7 +135,7 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
         optimizer = _optimizer(policy, config)
         start, losses = 0, []
     else:
-        state = torch.load(checkpoint / "training_state.pt", weights_only=False)
+        state = torch.load(checkpoint / STATE_FILE, weights_only=False)
         saved = {**_OLDER_RUNS, **state["config"]}
         if saved["init_from"] != config.init_from:
             # The checkpoint holds the weights, so the source is not read again; the flag must
