@@ -88,9 +88,8 @@ def test_keypoint_token_and_offset_round_trip(tmp_path):
     assert pretrain.keypoint_loss(probe, logits * 50, offsets, uv + 20, torch.ones(1, 4)) > 1
 
 
-def test_interrupted_pretraining_resumes_to_the_same_backbone(corpus, tmp_path, monkeypatch):
-    whole = pretrain_backbone(corpus, tmp_path / "whole", CONFIG, geometry=TINY,
-                              progress=False, log=lambda m: None)
+def _killed_after_first_checkpoint(corpus, out, monkeypatch):
+    """Run until the first checkpoint is written, then die there (a kill -9 stand-in)."""
     saved = pretrain._save_checkpoint
 
     def save_then_die(*args, **kwargs):
@@ -99,9 +98,15 @@ def test_interrupted_pretraining_resumes_to_the_same_backbone(corpus, tmp_path, 
 
     monkeypatch.setattr(pretrain, "_save_checkpoint", save_then_die)
     with pytest.raises(KeyboardInterrupt):
-        pretrain_backbone(corpus, tmp_path / "cut", CONFIG, geometry=TINY, progress=False)
-    assert not (tmp_path / "cut" / "model.safetensors").exists()
+        pretrain_backbone(corpus, out, CONFIG, geometry=TINY, progress=False)
     monkeypatch.setattr(pretrain, "_save_checkpoint", saved)
+
+
+def test_interrupted_pretraining_resumes_to_the_same_backbone(corpus, tmp_path, monkeypatch):
+    whole = pretrain_backbone(corpus, tmp_path / "whole", CONFIG, geometry=TINY,
+                              progress=False, log=lambda m: None)
+    _killed_after_first_checkpoint(corpus, tmp_path / "cut", monkeypatch)
+    assert not (tmp_path / "cut" / "model.safetensors").exists()
     resumed = pretrain_backbone(corpus, tmp_path / "cut", CONFIG, geometry=TINY,
                                 resume=True, progress=False, log=lambda m: None)
     a, b = _weights(tmp_path / "whole"), _weights(tmp_path / "cut")
@@ -121,16 +126,7 @@ def test_interrupted_pretraining_resumes_to_the_same_backbone(corpus, tmp_path, 
 
 
 def test_resume_refuses_another_configuration(corpus, tmp_path, monkeypatch):
-    saved = pretrain._save_checkpoint
-
-    def save_then_die(*args, **kwargs):
-        saved(*args, **kwargs)
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(pretrain, "_save_checkpoint", save_then_die)
-    with pytest.raises(KeyboardInterrupt):
-        pretrain_backbone(corpus, tmp_path / "run", CONFIG, geometry=TINY, progress=False)
-    monkeypatch.setattr(pretrain, "_save_checkpoint", saved)
+    _killed_after_first_checkpoint(corpus, tmp_path / "run", monkeypatch)
     other = PretrainConfig(**{**CONFIG.__dict__, "peak_lr": 1e-3})
     with pytest.raises(Exception, match="different configuration"):
         pretrain_backbone(corpus, tmp_path / "run", other, geometry=TINY, resume=True,

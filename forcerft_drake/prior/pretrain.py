@@ -42,7 +42,6 @@ every ``checkpoint_every`` updates, with a tqdm progress bar.
 from __future__ import annotations
 
 import json
-import math
 import os
 import shutil
 import time
@@ -85,11 +84,10 @@ class PretrainConfig:
 
 def learning_rate(step: int, config: PretrainConfig) -> float:
     """Linear warm-up, then cosine decay to ``final_lr`` at the last update."""
-    if step < config.warmup:
-        return config.peak_lr * (step + 1) / config.warmup
-    progress = min(1.0, (step - config.warmup) / max(1, config.updates - config.warmup))
-    return config.final_lr + 0.5 * (config.peak_lr - config.final_lr) * (
-        1 + math.cos(math.pi * progress))
+    from forcerft_drake.prior.sft import warmup_cosine
+
+    return warmup_cosine(step, config.peak_lr, config.warmup, config.updates,
+                         config.final_lr)
 
 
 class BackboneProbe(nn.Module):

@@ -45,7 +45,7 @@ class SFTConfig:
     init_from: str | None = None
     # The backbone a fresh prior starts from (a repository-relative directory or a hub id).
     backbone: str = TINY_BACKBONE
-    # lerobot's default for a pretrained VLM; measured both ways in docs/prior.md.
+    # lerobot's default for a pretrained VLM; issue 10 measures the prior both ways.
     freeze_vision_encoder: bool = False
     # A peak learning rate of its own for the force gate alpha (a deviation from R7 when
     # set; docs/prior.md): at 1e-4 AdamW moves alpha by at most ~1e-4 an update.
@@ -57,14 +57,19 @@ _OLDER_RUNS = {"init_from": None, "backbone": TINY_BACKBONE, "freeze_vision_enco
                "gate_lr": None}
 
 
+def warmup_cosine(step: int, peak: float, warmup: int, total: int, final: float) -> float:
+    """Linear warm-up to ``peak`` over ``warmup`` steps, then cosine decay to ``final`` at
+    step ``total``."""
+    if step < warmup:
+        return peak * (step + 1) / warmup
+    progress = min(1.0, (step - warmup) / max(1, total - warmup))
+    return final + 0.5 * (peak - final) * (1 + math.cos(math.pi * progress))
+
+
 def learning_rate(step: int, config: SFTConfig) -> float:
-    """R7: linear warm-up to the peak, then cosine decay to the final rate at the last step."""
-    if step < config.warmup_steps:
-        return config.peak_lr * (step + 1) / config.warmup_steps
-    span = max(1, config.steps - config.warmup_steps)
-    progress = min(1.0, (step - config.warmup_steps) / span)
-    return config.final_lr + 0.5 * (config.peak_lr - config.final_lr) * (
-        1 + math.cos(math.pi * progress))
+    """R7: 500 linear warm-up updates to 1e-4, cosine decay to 2.5e-6 at the last one."""
+    return warmup_cosine(step, config.peak_lr, config.warmup_steps, config.steps,
+                         config.final_lr)
 
 
 GATE_PARAMETER = "model.force_cross_attention.alpha"
