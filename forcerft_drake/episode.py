@@ -176,6 +176,40 @@ def build_episode(task: Task, init: InitialState, controller_kind: str,
     return diagram, station, controller
 
 
+def advance_until_done(simulator, task: Task, station, init: InitialState, on_check=None
+                       ) -> tuple[bool, bool, bool, bool]:
+    """Advance in CHECK_PERIOD steps until success, a protective stop, a lost object (moved
+    > LOST_OFFSET in the grasp and at rest for LOST_TIME: R29's within-trial reset) or the
+    time limit. ``on_check(t, speed)`` runs after every check that did not end the episode
+    (``speed``: the held object's); returning True ends it there. Returns (success, stopped,
+    lost, ended by ``on_check``)."""
+    context = simulator.get_mutable_context()
+    station_context = station.GetMyContextFromRoot(context)
+    status_port = station.GetOutputPort("command_status")
+    offset0 = task.initial_grasp_offset(init)
+    at_rest_since = None
+    t = 0.0
+    while t < task.time_limit - 1e-9:
+        t = min(t + CHECK_PERIOD, task.time_limit)
+        simulator.AdvanceTo(t)
+        task.after_advance(station, context)
+        status = status_port.Eval(station_context)
+        if status[STATUS_PROTECTIVE_STOP] > 0.5:
+            return False, True, False, False
+        if task.is_success(task.task_state(station, context)):
+            return True, False, False, False
+        offset, speed = task.grasp_offset(station, context)
+        if np.linalg.norm(offset - offset0) > LOST_OFFSET and speed < LOST_SPEED:
+            at_rest_since = t if at_rest_since is None else at_rest_since
+            if t - at_rest_since >= LOST_TIME - 1e-9:
+                return False, False, True, False
+        else:
+            at_rest_since = None
+        if on_check is not None and on_check(t, speed):
+            return False, False, False, True
+    return False, False, False, False
+
+
 def run_episode(task: Task, seed: int, controller_kind: str = "expert",
                 config: StationConfig | None = None, meshcat=None,
                 progress=None, add_systems=None, prior_path=None,
@@ -200,31 +234,12 @@ def run_episode(task: Task, seed: int, controller_kind: str = "expert",
     simulator.Initialize()
     station_context = station.GetMyContextFromRoot(context)
     status_port = station.GetOutputPort("command_status")
-    success = stopped = lost = False
-    offset0 = task.initial_grasp_offset(init)
-    at_rest_since = None
-    t = 0.0
-    while t < task.time_limit - 1e-9:
-        t = min(t + CHECK_PERIOD, task.time_limit)
-        simulator.AdvanceTo(t)
-        task.after_advance(station, context)
-        status = status_port.Eval(station_context)
-        if status[STATUS_PROTECTIVE_STOP] > 0.5:
-            stopped = True
-            break
-        if task.is_success(task.task_state(station, context)):
-            success = True
-            break
-        offset, speed = task.grasp_offset(station, context)
-        if np.linalg.norm(offset - offset0) > LOST_OFFSET and speed < LOST_SPEED:
-            at_rest_since = t if at_rest_since is None else at_rest_since
-            if t - at_rest_since >= LOST_TIME - 1e-9:
-                lost = True
-                break
-        else:
-            at_rest_since = None
-        if progress is not None:
-            progress(t)
+    def report(t, speed) -> bool:
+        progress(t)
+        return False  # progress only watches
+
+    success, stopped, lost, _ = advance_until_done(simulator, task, station, init,
+                                                   None if progress is None else report)
     wall = time.perf_counter() - wall_start
     if station.visualizer is not None:
         station.visualizer.StopRecording()

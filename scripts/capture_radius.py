@@ -31,10 +31,8 @@ from __future__ import annotations
 import argparse
 import copy
 import json
-import os
 import platform
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -218,15 +216,8 @@ def run_one(task, init, controller_kind: str, config, full: bool) -> dict:
     early stop unless ``full``)."""
     from pydrake.systems.analysis import Simulator
 
-    from forcerft_drake.episode import (
-        CHECK_PERIOD,
-        LOST_OFFSET,
-        LOST_SPEED,
-        LOST_TIME,
-        build_episode,
-    )
+    from forcerft_drake.episode import advance_until_done, build_episode
     from forcerft_drake.stations.impedance import (
-        STATUS_PROTECTIVE_STOP,
         STATUS_STOP_CAUSE,
         StopCause,
     )
@@ -242,41 +233,25 @@ def run_one(task, init, controller_kind: str, config, full: bool) -> dict:
     controller_context = controller.GetMyContextFromRoot(context)
     status_port = station.GetOutputPort("command_status")
     probe = ContactProbe(task, init, station)
-    success = stopped = lost = settled = False
-    offset0 = task.initial_grasp_offset(init)
-    at_rest_since = still_since = None
-    t = 0.0
-    while t < task.time_limit - 1e-9:
-        t = min(t + CHECK_PERIOD, task.time_limit)
-        simulator.AdvanceTo(t)
-        task.after_advance(station, context)
+    still_since = None
+
+    def check(t, speed) -> bool:
+        """The contact probe, and the settled early stop: released, retreating, at rest."""
+        nonlocal still_since
         memory = controller_context.get_abstract_state(0).get_value()
         probe.update(context, memory.get("phase"))
-        status = status_port.Eval(station_context)
-        if status[STATUS_PROTECTIVE_STOP] > 0.5:
-            stopped = True
-            break
-        if task.is_success(task.task_state(station, context)):
-            success = True
-            break
-        offset, speed = task.grasp_offset(station, context)
-        if np.linalg.norm(offset - offset0) > LOST_OFFSET and speed < LOST_SPEED:
-            at_rest_since = t if at_rest_since is None else at_rest_since
-            if t - at_rest_since >= LOST_TIME - 1e-9:
-                lost = True
-                break
-        else:
-            at_rest_since = None
-        if not full:
-            retreating = (memory.get("phase") == "retreat"
-                          and t - memory["t_phase"] >= SETTLE_AFTER_RETREAT - 1e-9)
-            if retreating and speed < SETTLE_SPEED:
-                still_since = t if still_since is None else still_since
-                if t - still_since >= SETTLE_TIME - 1e-9:
-                    settled = True
-                    break
-            else:
-                still_since = None
+        if full:
+            return False
+        retreating = (memory.get("phase") == "retreat"
+                      and t - memory["t_phase"] >= SETTLE_AFTER_RETREAT - 1e-9)
+        if not (retreating and speed < SETTLE_SPEED):
+            still_since = None
+            return False
+        still_since = t if still_since is None else still_since
+        return t - still_since >= SETTLE_TIME - 1e-9
+
+    success, stopped, lost, settled = advance_until_done(simulator, task, station, init,
+                                                         check)
     wall = time.perf_counter() - wall_start
     status = status_port.Eval(station_context)
     state = task.task_state(station, context)
@@ -417,16 +392,10 @@ def format_table(meta: dict) -> str:
 
 
 def write_atomic(path: Path, text: str) -> None:
+    from forcerft_drake.outputs import write_atomic as write
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write(path, text)
 
 
 def main() -> None:
