@@ -12,7 +12,8 @@ from forcerft_drake.errors import ForceRFTError
 
 # Literal so that `forcerft --help` does not import drake; a test keeps it in sync.
 CONTROLLER_CHOICES = ["expert", "nominal", "idle", "force_prior", "smolvla_sft"]
-PRETRAIN_UPDATES = 8_000  # = PretrainConfig.updates; literal for the same reason
+# = PretrainConfig's updates, peak_lr, warmup and near_fraction; literal for the same reason
+PRETRAIN_DEFAULTS = {"updates": 8_000, "peak_lr": 5e-4, "warmup": 300, "near_fraction": 0.0}
 
 DESCRIPTION = """ForceRFT on Drake: simulated FR3 station, contact tasks and controllers.
 
@@ -57,7 +58,7 @@ def _with_actor(args, scenario, controller):
         return scenario, None
     if controller != "force_prior":
         raise ForceRFTError("--actor (a residual actor) runs on the force_prior controller only")
-    from forcerft_drake.rl.online import load_actor
+    from forcerft_drake.rl.checkpoints import load_actor
 
     loaded = load_actor(actor)
     return dataclasses.replace(scenario, actor=str(Path(actor).resolve())), loaded
@@ -214,8 +215,8 @@ def cmd_online(args) -> int:
     from tqdm import tqdm
 
     from forcerft_drake.controller import resolve_prior
+    from forcerft_drake.online import VARIANTS, OnlineConfig, OnlineRun, simulated_runner
     from forcerft_drake.prior.demo_data import PriorStats
-    from forcerft_drake.rl.online import VARIANTS, OnlineConfig, OnlineRun, simulated_runner
     from forcerft_drake.tasks import make_task
 
     task = make_task(args.task)
@@ -265,9 +266,16 @@ def cmd_pretrain_backbone(args) -> int:
     if not (Path(args.corpus) / "corpus.json").is_file():
         raise ForceRFTError(f"{args.corpus}: not a corpus (no corpus.json; make one with "
                             "forcerft render-corpus)")
-    config = PretrainConfig(updates=args.updates, batch_size=args.batch_size, seed=args.seed)
+    if not 0.0 <= args.near_fraction <= 1.0:
+        raise ForceRFTError("--near-fraction must be between 0 and 1")
+    if args.peak_lr <= 0 or args.warmup < 0:
+        raise ForceRFTError("--peak-lr must be positive and --warmup at least 0")
+    config = PretrainConfig(updates=args.updates, batch_size=args.batch_size, seed=args.seed,
+                            peak_lr=args.peak_lr, warmup=args.warmup,
+                            near_fraction=args.near_fraction)
+    init_from = None if args.init_from is None else Path(args.init_from)
     summary = pretrain_backbone(Path(args.corpus), Path(args.out), config, resume=args.resume,
-                                progress=not args.quiet,
+                                progress=not args.quiet, init_from=init_from,
                                 log=lambda message: print(message, file=sys.stderr))
     near = summary["held_out"].get("fixture_lateral_mm_near", {})
     print(json.dumps({"backbone": args.out, "held_out_fixture_lateral_mm_near": near,
@@ -411,9 +419,18 @@ def build_parser() -> argparse.ArgumentParser:
     pretrain.add_argument("--corpus", required=True, help="directory from render-corpus")
     pretrain.add_argument("--out", required=True, help="backbone directory, must be new "
                           "(or an interrupted run with --resume)")
-    pretrain.add_argument("--updates", type=int, default=PRETRAIN_UPDATES)
+    pretrain.add_argument("--updates", type=int, default=PRETRAIN_DEFAULTS["updates"])
     pretrain.add_argument("--batch-size", type=int, default=32)
     pretrain.add_argument("--seed", type=int, default=0)
+    pretrain.add_argument("--peak-lr", type=float, default=PRETRAIN_DEFAULTS["peak_lr"],
+                          help="AdamW's peak learning rate (cosine decay after warm-up)")
+    pretrain.add_argument("--warmup", type=int, default=PRETRAIN_DEFAULTS["warmup"],
+                          help="linear warm-up updates")
+    pretrain.add_argument("--near-fraction", type=float, default=PRETRAIN_DEFAULTS["near_fraction"],
+                          help="share of each batch drawn from scenes near a fixture "
+                          "(default: uniform over the corpus)")
+    pretrain.add_argument("--init-from", metavar="BACKBONE", help="continue training this "
+                          "pretrained backbone's weights (its geometry) with a fresh readout")
     pretrain.add_argument("--resume", action="store_true", help="continue an interrupted run")
     pretrain.add_argument("--quiet", action="store_true", help="no progress bar")
     pretrain.set_defaults(func=cmd_pretrain_backbone)

@@ -159,3 +159,45 @@ def test_standardizer_uses_only_entries_that_apply(corpus):
     wiping = data.mask[:, lo]
     np.testing.assert_allclose(mean[lo:hi], data.targets[wiping, lo:hi].mean(0), atol=1e-6)
     assert np.all(std > 0)
+
+
+def test_cli_defaults_are_the_config_s():
+    from forcerft_drake.cli import PRETRAIN_DEFAULTS
+
+    config = PretrainConfig()
+    assert PRETRAIN_DEFAULTS == {k: getattr(config, k) for k in PRETRAIN_DEFAULTS}
+
+
+def test_near_fraction_fills_the_batch_with_scenes_near_a_fixture(corpus):
+    """near_fraction draws that share of a batch from the near-fixture scenes; 0 is the
+    uniform sampler the shipped backbone was trained with (the same draws)."""
+    data = CorpusArrays(corpus, "train")
+    lo, hi = data.layout["fixture_in_tcp"]
+    near = pretrain.is_near(data.targets[:, lo:hi]) & data.mask[:, lo:hi].all(1)
+    assert set(data.near) == set(np.flatnonzero(near)) and 0 < len(data.near) < data.size
+    picked = data.sample(np.random.default_rng(3), 1000, 0.5)
+    assert near[picked].mean() >= 0.5
+    uniform = data.sample(np.random.default_rng(3), 40, 0.0)
+    assert np.array_equal(uniform, np.random.default_rng(3).integers(0, data.size, 40))
+
+
+def test_init_from_continues_a_backbone_s_weights(corpus, tmp_path):
+    """--init-from starts from a finished backbone's weights (not fresh ones) and keeps its
+    geometry; a directory that is not a backbone is refused before anything is written."""
+    first = tmp_path / "first"
+    pretrain_backbone(corpus, first, CONFIG, geometry=TINY, progress=False, log=lambda m: None)
+    one = PretrainConfig(**{**CONFIG.__dict__, "updates": 1, "peak_lr": 1e-12, "warmup": 0})
+    second = pretrain_backbone(corpus, tmp_path / "second", one, init_from=first,
+                               progress=False, log=lambda m: None)
+    assert second["geometry"] == TINY and second["init_from"] == str(first)
+    a, b = _weights(first), _weights(tmp_path / "second")
+    assert all(torch.allclose(a[k], b[k], atol=1e-6) for k in a)  # a 1e-12 step from there
+    fresh = pretrain_backbone(corpus, tmp_path / "fresh", one, geometry=TINY, progress=False,
+                              log=lambda m: None)
+    assert fresh["init_from"] is None
+    assert not all(torch.allclose(a[k], v, atol=1e-6)
+                   for k, v in _weights(tmp_path / "fresh").items())
+    with pytest.raises(Exception, match="not a pretrained backbone"):
+        pretrain_backbone(corpus, tmp_path / "bad", one, init_from=tmp_path / "missing",
+                          progress=False)
+    assert not (tmp_path / "bad").exists()

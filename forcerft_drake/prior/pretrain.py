@@ -76,6 +76,9 @@ class PretrainConfig:
     eval_samples: int = 600
     queries: int = 8
     keypoint_weight: float = 1.0
+    # Share of each batch drawn from the samples near a fixture (``is_near``); 0 samples the
+    # corpus uniformly. The prior's millimetres are made there, and they are ~1/3 of it.
+    near_fraction: float = 0.0
     seed: int = 0
     # Photometric augmentation (per image): brightness +-, contrast +-, colour gain +-, noise.
     augment: dict = field(default_factory=lambda: {"brightness": 0.08, "contrast": 0.15,
@@ -245,11 +248,22 @@ class CorpusArrays:
 
         self.uv, self.uv_valid = keypoints(self.targets, self.mask, data["ext_jitter"])
         self.uv = np.nan_to_num(self.uv).astype(np.float32)
+        lo, hi = self.layout["fixture_in_tcp"]
+        self.near = np.flatnonzero(is_near(self.targets[:, lo:hi])
+                                   & self.mask[:, lo:hi].all(1))
         self.task_names = list(data["task_names"])
         self.instructions = [TASKS[name].instruction for name in self.task_names]
         self.size = len(self.task)
         if self.size == 0:
             raise ForceRFTError(f"{corpus_dir}: the {split} split is empty")
+
+    def sample(self, rng: np.random.Generator, size: int, near_fraction: float) -> np.ndarray:
+        """Indices of one batch: ``round(near_fraction * size)`` of them near a fixture."""
+        near = int(round(near_fraction * size)) if len(self.near) else 0
+        picked = rng.integers(0, self.size, size - near)
+        if near:
+            picked = np.concatenate([picked, self.near[rng.integers(0, len(self.near), near)]])
+        return picked
 
     def standardizer(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-column mean and std over the entries that apply (masked)."""
@@ -312,6 +326,12 @@ NEAR_LATERAL = 0.02  # m: "near the fixture" = within 20 mm laterally ...
 NEAR_HEIGHT = 0.08  # m: ... and at most 80 mm above it (the prior's final approach)
 
 
+def is_near(fixture_in_tcp: np.ndarray) -> np.ndarray:
+    """Rows (N, 3) of the fixture relative to the TCP that count as near the fixture."""
+    return ((np.linalg.norm(fixture_in_tcp[:, :2], axis=1) <= NEAR_LATERAL)
+            & (np.abs(fixture_in_tcp[:, 2]) <= NEAR_HEIGHT))
+
+
 @torch.no_grad()
 def evaluate(probe: BackboneProbe, data: CorpusArrays, mean: np.ndarray, std: np.ndarray,
              samples: int | None = None, batch_size: int = 50) -> dict:
@@ -342,8 +362,7 @@ def evaluate(probe: BackboneProbe, data: CorpusArrays, mean: np.ndarray, std: np
     rel = truth[:, lo:hi]
     lateral = np.linalg.norm(predicted[:, lo:lo + 2] - rel[:, :2], axis=1)
     vertical = np.abs(predicted[:, lo + 2] - rel[:, 2])  # the board's height for wiping
-    near = (np.linalg.norm(rel[:, :2], axis=1) <= NEAR_LATERAL) & (np.abs(rel[:, 2])
-                                                                    <= NEAR_HEIGHT)
+    near = is_near(rel)
     for label, rows in (("near", near), ("far", ~near)):
         for k, task in enumerate(data.task_names):
             pick = rows & (data.task[indices] == k) & mask[:, lo:hi].all(1)
@@ -369,23 +388,32 @@ def evaluate(probe: BackboneProbe, data: CorpusArrays, mean: np.ndarray, std: np
 # -- the job ------------------------------------------------------------------------------
 def pretrain_backbone(corpus_dir: Path, out: Path, config: PretrainConfig,
                       geometry: dict | None = None, resume: bool = False,
-                      progress: bool = True, log=print) -> dict:
+                      progress: bool = True, log=print, init_from: Path | None = None
+                      ) -> dict:
     """Pretrain a backbone of ``geometry`` (``backbone.STATION_GEOMETRY`` by default) on the
     corpus; returns the final report. ``out`` must be new, or with ``resume`` an unfinished
-    run of the same configuration. The finished backbone directory is ``out`` itself."""
+    run of the same configuration. The finished backbone directory is ``out`` itself.
+
+    ``init_from`` (a backbone directory, e.g. an earlier run's) continues training its
+    weights under this run's schedule, with a fresh readout; its geometry is the one used."""
     from tqdm import tqdm
 
     from forcerft_drake.prior.backbone import STATION_GEOMETRY
 
     started = time.perf_counter()
     out, corpus_dir = Path(out), Path(corpus_dir)
+    if init_from is not None:
+        init_from = Path(init_from)
+        geometry = _backbone_geometry(init_from)
     geometry = dict(STATION_GEOMETRY if geometry is None else geometry)
     checkpoint = start_or_resume(out, WEIGHTS_FILE, STATE_FILE, resume,
                                  "a pretrained backbone")
     train, val = CorpusArrays(corpus_dir, "train"), CorpusArrays(corpus_dir, "val")
     # JSON-shaped, so that the copy in a checkpoint compares equal after a reload.
     settings = json.loads(json.dumps({"config": asdict(config), "geometry": geometry,
-                                      "corpus": str(corpus_dir), "layout": train.layout}))
+                                      "corpus": str(corpus_dir), "layout": train.layout,
+                                      "init_from": None if init_from is None
+                                      else str(init_from)}))
     untrained = out / TRAINING_DIR / "untrained_backbone"
     if checkpoint is not None:
         state = torch.load(checkpoint / STATE_FILE, weights_only=False)
@@ -394,7 +422,12 @@ def pretrain_backbone(corpus_dir: Path, out: Path, config: PretrainConfig,
                                 "or corpus")
     else:
         shutil.rmtree(untrained, ignore_errors=True)
-        build_tiny_backbone(untrained, **geometry)
+        if init_from is None:
+            build_tiny_backbone(untrained, **geometry)
+        else:  # factory loads a local backbone's weights file into the fresh prior
+            untrained.mkdir(parents=True)
+            for name in (*BACKBONE_FILES, WEIGHTS_FILE):
+                shutil.copyfile(init_from / name, untrained / name)
     torch.manual_seed(config.seed)
     sampler = np.random.default_rng(config.seed)
     generator = torch.Generator().manual_seed(config.seed + 1)
@@ -421,7 +454,7 @@ def pretrain_backbone(corpus_dir: Path, out: Path, config: PretrainConfig,
             tick = time.perf_counter()
             for group in optimizer.param_groups:
                 group["lr"] = learning_rate(step, config)
-            picked = sampler.integers(0, train.size, config.batch_size)
+            picked = train.sample(sampler, config.batch_size, config.near_fraction)
             images, tasks, target, mask = train.batch(picked)
             uv, visible = train.keypoint_batch(picked)
             images = {k: augment(v, generator, config.augment) for k, v in images.items()}
@@ -462,6 +495,16 @@ def pretrain_backbone(corpus_dir: Path, out: Path, config: PretrainConfig,
     export_backbone(probe, untrained, out, summary)
     shutil.rmtree(out / TRAINING_DIR, ignore_errors=True)
     return summary
+
+
+def _backbone_geometry(directory: Path) -> dict:
+    """The geometry of a pretrained backbone directory, from its pretrain.json."""
+    report = directory / PRETRAIN_FILE
+    missing = [n for n in (*BACKBONE_FILES, WEIGHTS_FILE) if not (directory / n).is_file()]
+    if missing or not report.is_file():
+        raise ForceRFTError(f"{directory}: not a pretrained backbone (missing "
+                            f"{', '.join(missing or [PRETRAIN_FILE])})")
+    return dict(json.loads(report.read_text())["geometry"])
 
 
 def _near_summary(report: dict) -> str:
