@@ -28,7 +28,7 @@ def _episode(args):
 def evaluate(scenario, controller: str, seeds, jobs: int = 1, quiet: bool = False) -> dict:
     actor = None  # (weights, input mask), loaded once for all episodes
     if scenario.actor is not None:
-        from forcerft_drake.rl.online import load_actor
+        from forcerft_drake.rl.checkpoints import load_actor
 
         actor = load_actor(scenario.actor)
     work = [(scenario, controller, int(s), actor) for s in seeds]

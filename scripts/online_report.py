@@ -25,8 +25,8 @@ def critic_report(run: Path, replay, actor, c_res: float, lambda_q: float,
     value term (R25, the variant's lambda_Q; residual imitation has none) at the actor's
     proposals against the imitation term's, and how much Q_min changes across the
     residual's range on each axis."""
+    from forcerft_drake.rl.checkpoints import CHECKPOINTS
     from forcerft_drake.rl.learner import LAMBDA_H, Critic
-    from forcerft_drake.rl.online import CHECKPOINTS
 
     latest = run / CHECKPOINTS / (run / CHECKPOINTS / "latest").read_text().strip()
     state = torch.load(latest / "state.pt", weights_only=False, map_location="cpu")
@@ -70,10 +70,11 @@ def main() -> int:
     torch.set_num_threads(1)
     from forcerft_drake.actions import residual_bound
     from forcerft_drake.controller import resolve_prior
+    from forcerft_drake.online import METRICS, RECORDS
     from forcerft_drake.prior.demo_data import PriorStats
     from forcerft_drake.records import read_episodes
+    from forcerft_drake.rl.checkpoints import VARIANTS, load_actor
     from forcerft_drake.rl.networks import ResidualPolicyNet
-    from forcerft_drake.rl.online import METRICS, RECORDS, VARIANTS, load_actor
     from forcerft_drake.rl.replay import build_replay
 
     metrics_path = args.run / METRICS

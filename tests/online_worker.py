@@ -11,7 +11,7 @@ import torch  # noqa: E402
 from test_online import SyntheticRunner, _config  # noqa: E402
 from test_residual_actor import STATS  # noqa: E402
 
-from forcerft_drake.rl.online import OnlineRun  # noqa: E402
+from forcerft_drake.online import OnlineRun  # noqa: E402
 
 
 class SlowRunner(SyntheticRunner):

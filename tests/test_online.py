@@ -11,9 +11,10 @@ from test_replay_rules import decision
 from test_residual_actor import STATS
 
 from forcerft_drake.errors import ForceRFTError
+from forcerft_drake.online import METRICS, OnlineConfig, OnlineRun
 from forcerft_drake.records import write_record
+from forcerft_drake.rl.checkpoints import load_actor
 from forcerft_drake.rl.learner import WARMUP_UPDATES
-from forcerft_drake.rl.online import METRICS, OnlineConfig, OnlineRun, load_actor
 
 
 @dataclass

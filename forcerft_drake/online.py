@@ -1,4 +1,4 @@
-"""Online human-in-the-loop residual learning (R18-R27, R30): episodes with the scripted
+"""The online loop of human-in-the-loop residual learning (R18-R27, R30): episodes with the scripted
 operator in the loop, learning between episodes from their MCAP records, new actor weights
 for the next episode.
 
@@ -22,8 +22,6 @@ continues from the newest, and the records already on disk are the replay.
 from __future__ import annotations
 
 import json
-import os
-import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -31,16 +29,16 @@ import numpy as np
 import torch
 
 from forcerft_drake.errors import ForceRFTError
+from forcerft_drake.rl.checkpoints import (
+    CHECKPOINTS,
+    VARIANTS,
+    load_learner_state,
+    save_learner_state,
+)
 from forcerft_drake.rl.learner import BATCH_ACTOR_Q, BATCH_HUMAN, BATCH_TD, Batch, Learner
 from forcerft_drake.rl.replay import Replay, build_replay
 
-VARIANTS = {  # R30
-    "forcerft": {"lambda_q": 0.1, "mask": "full"},
-    "residual-imitation": {"lambda_q": 0.0, "mask": "full"},
-    "no-dw": {"lambda_q": 0.1, "mask": "no_dw"},
-    "no-wrist": {"lambda_q": 0.1, "mask": "no_wrist"},
-}
-CHECKPOINTS, RECORDS, METRICS = "checkpoints", "records", "metrics.jsonl"
+RECORDS, METRICS = "records", "metrics.jsonl"
 
 
 @dataclass
@@ -213,50 +211,15 @@ class OnlineRun:
 
     # -- checkpoints ------------------------------------------------------------------------
     def checkpoint(self) -> Path:
-        root = self.out / CHECKPOINTS
-        root.mkdir(parents=True, exist_ok=True)
         name = f"cycle_{self.learner.schedule.cycles_done:07d}_ep_{self.counters['episodes']:05d}"
-        tmp = root / f".{name}.tmp"
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir()
-        learner = self.learner
-        torch.save({"actor": learner.actor.state_dict(),
-                    "critics": learner.critics.state_dict(),
-                    "target_actor": learner.target_actor.state_dict(),
-                    "target_critics": learner.target_critics.state_dict(),
-                    "actor_optimizer": learner.actor_optimizer.state_dict(),
-                    "critic_optimizer": learner.critic_optimizer.state_dict(),
-                    "schedule": learner.schedule.state_dict(), "counters": self.counters,
-                    "rng": self.rng.bit_generator.state}, tmp / "state.pt")
-        (tmp / "config.json").write_text(json.dumps(asdict(self.config), indent=2))
-        with open(tmp / "state.pt", "rb") as handle:
-            os.fsync(handle.fileno())
-        target = root / name
-        shutil.rmtree(target, ignore_errors=True)
-        os.replace(tmp, target)
-        from forcerft_drake.outputs import write_atomic
-
-        write_atomic(root / "latest", name)
-        self.counters["cycles_at_last_checkpoint"] = learner.schedule.cycles_done
+        target = save_learner_state(self.out / CHECKPOINTS, name, self.learner, {
+            "counters": self.counters, "rng": self.rng.bit_generator.state},
+            asdict(self.config))
+        self.counters["cycles_at_last_checkpoint"] = self.learner.schedule.cycles_done
         return target
 
     def _restore(self) -> None:
-        marker = self.out / CHECKPOINTS / "latest"
-        if not marker.is_file():
-            raise ForceRFTError(f"{self.out}: nothing to resume (no checkpoint)")
-        path = self.out / CHECKPOINTS / marker.read_text().strip()
-        saved = json.loads((path / "config.json").read_text())
-        if saved != asdict(self.config):
-            raise ForceRFTError(f"{self.out}: --resume with a different configuration")
-        state = torch.load(path / "state.pt", weights_only=False)
-        learner = self.learner
-        learner.actor.load_state_dict(state["actor"])
-        learner.critics.load_state_dict(state["critics"])
-        learner.target_actor.load_state_dict(state["target_actor"])
-        learner.target_critics.load_state_dict(state["target_critics"])
-        learner.actor_optimizer.load_state_dict(state["actor_optimizer"])
-        learner.critic_optimizer.load_state_dict(state["critic_optimizer"])
-        learner.schedule.load_state_dict(state["schedule"])
+        state = load_learner_state(self.out / CHECKPOINTS, self.learner, asdict(self.config))
         self.counters = dict(state["counters"])
         self.rng.bit_generator.state = state["rng"]
         # Records of episodes after the checkpoint are not part of its state: set aside.
@@ -281,24 +244,6 @@ def _episode_of(metrics_line: str) -> float:
         return json.loads(metrics_line)["episode"]
     except (ValueError, KeyError):
         return float("inf")
-
-
-def load_actor(path) -> tuple[dict, str]:
-    """The residual actor of an online checkpoint (or of a run directory's ``latest``) and
-    the input mask of its variant, for ``forcerft run/evaluate --actor``."""
-    path = Path(path)
-    if (path / CHECKPOINTS / "latest").is_file():
-        path = path / CHECKPOINTS / (path / CHECKPOINTS / "latest").read_text().strip()
-    if not (path / "state.pt").is_file() or not (path / "config.json").is_file():
-        raise ForceRFTError(f"{path}: not an online checkpoint (no state.pt and config.json)")
-    try:
-        variant = json.loads((path / "config.json").read_text())["variant"]
-        actor = torch.load(path / "state.pt", weights_only=False, map_location="cpu")["actor"]
-    except (OSError, ValueError, KeyError, RuntimeError) as error:
-        raise ForceRFTError(f"{path}: unreadable online checkpoint ({error})") from None
-    if variant not in VARIANTS:
-        raise ForceRFTError(f"{path}: unknown variant {variant!r}")
-    return actor, VARIANTS[variant]["mask"]
 
 
 def simulated_runner(task_name: str, prior_path=None):
