@@ -24,8 +24,8 @@ import torch
 
 from forcerft_drake.actions import ActionNormalizer, compose_proposal, matrix_to_rpy, rpy_to_matrix
 from forcerft_drake.prior.demo_data import PriorStats
-from forcerft_drake.rl.networks import ResidualPolicyNet
-from forcerft_drake.systems.residual_actor import INPUT_MASKS, wrench_increment
+from forcerft_drake.residual_features import actor_input, wrench_increment
+from forcerft_drake.residual_policy import ResidualPolicyNet, infer_residual
 from forcerft_drake.systems.safety_filter import (
     REJECTED,
     SafetyLimits,
@@ -85,7 +85,6 @@ def decision_benchmark(decisions: int) -> None:
                                                                  0.02])
     stats = PriorStats(np.zeros(7), np.ones(7), np.zeros(6), np.ones(6), normalizer, "", "")
     net = ResidualPolicyNet(0.05)
-    mask = INPUT_MASKS["full"]
     previous = np.array([0.5, 0.0, 0.2, np.pi, 0.0, 0.0, 0.02])
     times = []
     for k in range(decisions + 200):
@@ -94,10 +93,7 @@ def decision_benchmark(decisions: int) -> None:
         b = rng.normal(0, 0.5, 6)
         tick = time.perf_counter()
         dw = wrench_increment(w, 0.1 * k + 0.1, w_prev, 0.1 * k, True)
-        z = np.concatenate([stats.normalize_state(s), stats.normalize_wrench(w),
-                            dw / stats.wrench_std, b]) * mask
-        with torch.inference_mode():
-            residual = net(torch.as_tensor(z, dtype=torch.float32)[None])[0].double().numpy()
+        residual = infer_residual(net, actor_input(stats, s, w, dw, b, "full"))
         command = compose_proposal(b, residual, s, 0.02, normalizer)
         filter_commands(command[:6], command[6], previous)
         times.append(time.perf_counter() - tick)

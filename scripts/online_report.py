@@ -26,7 +26,8 @@ def critic_report(run: Path, replay, actor, c_res: float, lambda_q: float,
     proposals against the imitation term's, and how much Q_min changes across the
     residual's range on each axis."""
     from forcerft_drake.rl.checkpoints import CHECKPOINTS
-    from forcerft_drake.rl.learner import LAMBDA_H, Critic
+    from forcerft_drake.rl.learner import LAMBDA_H
+    from forcerft_drake.rl.networks import Critic
 
     latest = run / CHECKPOINTS / (run / CHECKPOINTS / "latest").read_text().strip()
     state = torch.load(latest / "state.pt", weights_only=False, map_location="cpu")
@@ -73,8 +74,8 @@ def main() -> int:
     from forcerft_drake.online import METRICS, RECORDS
     from forcerft_drake.prior.demo_data import PriorStats
     from forcerft_drake.records import read_episodes
+    from forcerft_drake.residual_policy import ResidualPolicyNet
     from forcerft_drake.rl.checkpoints import VARIANTS, load_actor
-    from forcerft_drake.rl.networks import ResidualPolicyNet
     from forcerft_drake.rl.replay import build_replay
 
     metrics_path = args.run / METRICS

@@ -33,8 +33,9 @@ from forcerft_drake.prior.corpus import (
     sample_scene,
     scene_from_initial_state,
 )
+from forcerft_drake.stations.cell import WRIST_CAMERA_FOV, WRIST_CAMERA_POSE
 from forcerft_drake.stations.kinematics import X_GRIPPER_TCP
-from forcerft_drake.stations.sim_station import WRIST_CAMERA_FOV, WRIST_CAMERA_POSE, SimStation
+from forcerft_drake.stations.sim_station import SimStation
 from forcerft_drake.tasks import make_task
 from forcerft_drake.tasks.insertion import grasp_transform
 
@@ -244,7 +245,7 @@ def test_keypoints_are_where_the_cameras_see_the_points(task_name):
         sample_scene,
     )
     from forcerft_drake.stations.cameras import project
-    from forcerft_drake.stations.sim_station import (
+    from forcerft_drake.stations.cell import (
         EXTERNAL_CAMERA_FOV,
         WRIST_CAMERA_FOV,
         WRIST_CAMERA_POSE,

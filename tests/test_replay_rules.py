@@ -17,13 +17,13 @@ from forcerft_drake.records import EpisodeRecord
 from forcerft_drake.rl.learner import (
     WARMUP_UPDATES,
     Batch,
-    Critic,
     Learner,
     Schedule,
     target_actions,
     td_filter,
     td_target,
 )
+from forcerft_drake.rl.networks import Critic
 from forcerft_drake.rl.replay import build_replay
 from forcerft_drake.systems.safety_filter import REJECTED, filter_commands
 

@@ -10,14 +10,14 @@ from pydrake.systems.primitives import ConstantVectorSource, Sine
 from forcerft_drake.actions import ActionNormalizer, compose_proposal, residual_bound
 from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.prior.demo_data import PriorStats
-from forcerft_drake.rl.networks import ACTOR_INPUT_DIM, ResidualPolicyNet
-from forcerft_drake.systems.residual_actor import (
+from forcerft_drake.residual_features import (
+    ACTOR_INPUT_DIM,
     DT_REF,
     INPUT_MASKS,
-    ResidualActor,
-    split_decision,
     wrench_increment,
 )
+from forcerft_drake.residual_policy import ResidualPolicyNet
+from forcerft_drake.systems.residual_actor import ResidualActor, split_decision
 from forcerft_drake.systems.wrench_filter import WrenchFilter, smoothing_factor
 
 STATS = PriorStats(

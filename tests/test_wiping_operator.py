@@ -156,7 +156,7 @@ def test_r20_detector_verdict(clean, touch, lift, move, expected):
     board = np.full((128, 128, 3), (204, 229, 255), np.uint8)
     if not clean:  # one marker pixel on the board, away from the eraser
         from forcerft_drake.stations.cameras import project
-        from forcerft_drake.stations.sim_station import EXTERNAL_CAMERA_FOV, EXTERNAL_CAMERA_POSE
+        from forcerft_drake.stations.cell import EXTERNAL_CAMERA_FOV, EXTERNAL_CAMERA_POSE
 
         bx, by, bz = INIT.params["board"]
         u, v = project(EXTERNAL_CAMERA_POSE, EXTERNAL_CAMERA_FOV, 128, 128,

@@ -115,18 +115,18 @@ from forcerft_drake.model_files import (
 )
 from forcerft_drake.outputs import write_atomic
 from forcerft_drake.stations.cameras import make_rgbd_sensor, project
+from forcerft_drake.stations.cell import (
+    EXTERNAL_CAMERA_FOV,
+    EXTERNAL_CAMERA_POSE,
+    WRIST_CAMERA_FOV,
+    WRIST_CAMERA_POSE,
+)
 from forcerft_drake.stations.kinematics import (
     FINGER_JOINTS,
     X_GRIPPER_TCP,
     ArmModel,
     add_arm_and_tool,
     vector_to_pose,
-)
-from forcerft_drake.stations.sim_station import (
-    EXTERNAL_CAMERA_FOV,
-    EXTERNAL_CAMERA_POSE,
-    WRIST_CAMERA_FOV,
-    WRIST_CAMERA_POSE,
 )
 from forcerft_drake.tasks import TASKS, make_task
 from forcerft_drake.tasks.base import InitialState, Task

@@ -1,6 +1,7 @@
 """The learner (R19, R22-R27), written to be read top to bottom like CleanRL's TD3:
-twin critics, target networks, the per-batch TD filter, the critic and actor losses, and
-the update schedule. Only the residual actor and the critics train (R26).
+twin critics (defined in ``rl.networks``), target networks, the per-batch TD filter, the
+critic and actor losses, and the update schedule. Only the residual actor and the critics
+train (R26).
 """
 
 from __future__ import annotations
@@ -13,7 +14,8 @@ import torch
 from torch import nn
 
 from forcerft_drake.actions import compose_proposal
-from forcerft_drake.rl.networks import ACTOR_INPUT_DIM, ResidualPolicyNet, mlp
+from forcerft_drake.residual_policy import ResidualPolicyNet
+from forcerft_drake.rl.networks import Critic
 from forcerft_drake.systems.safety_filter import DEFAULT_LIMITS, SafetyLimits, passes
 
 GAMMA = 0.99  # R23
@@ -23,21 +25,6 @@ ACTOR_LR, CRITIC_LR = 3e-5, 3e-4  # R26
 BATCH_TD, BATCH_ACTOR_Q, BATCH_HUMAN = 128, 64, 32  # R26
 MIN_TD, MIN_EPISODES, WARMUP_UPDATES, TD_PER_CYCLE = 1000, 3, 256, 8  # R27
 CRITIC_UPDATES_PER_CYCLE = 2
-
-
-class Critic(nn.Module):
-    """Q(xi, delta), xi = [z, b_g] (R19): 2 x 256 SiLU, zero initial weights on the residual
-    input so that at first the value does not depend on the proposal."""
-
-    def __init__(self, context_dim: int = ACTOR_INPUT_DIM + 1, residual_dim: int = 6):
-        super().__init__()
-        self.context_dim = context_dim
-        self.body = mlp(context_dim + residual_dim, 1)
-        with torch.no_grad():
-            self.body[0].weight[:, context_dim:] = 0.0
-
-    def forward(self, xi: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
-        return self.body(torch.cat([xi, delta], dim=-1)).squeeze(-1)
 
 
 def soft_update(target: nn.Module, source: nn.Module, rho: float = RHO) -> None:

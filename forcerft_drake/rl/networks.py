@@ -1,33 +1,25 @@
-"""The residual actor network (R15, R16)."""
+"""The learning-only networks: the twin critics (R19). The actor network that inference
+needs too is ``forcerft_drake.residual_policy``."""
 
 from __future__ import annotations
 
 import torch
 from torch import nn
 
-STATE_DIM, WRENCH_DIM, BASE_DIM = 7, 6, 6
-ACTOR_INPUT_DIM = STATE_DIM + 2 * WRENCH_DIM + BASE_DIM  # z_n = [s, w, dw, b] (R13)
-HIDDEN = 256
+from forcerft_drake.residual_features import ACTOR_INPUT_DIM
+from forcerft_drake.residual_policy import mlp
 
 
-def mlp(input_dim: int, output_dim: int, hidden: int = HIDDEN) -> nn.Sequential:
-    """2 x 256 SiLU (R15, R19)."""
-    return nn.Sequential(nn.Linear(input_dim, hidden), nn.SiLU(), nn.Linear(hidden, hidden),
-                         nn.SiLU(), nn.Linear(hidden, output_dim))
+class Critic(nn.Module):
+    """Q(xi, delta), xi = [z, b_g] (R19): 2 x 256 SiLU, zero initial weights on the residual
+    input so that at first the value does not depend on the proposal."""
 
-
-class ResidualPolicyNet(nn.Module):
-    """pi_omega(z) = c_res * tanh(f_omega(z)) (R15) with a zero-initialized output layer, so
-    the initial proposals equal the prior's."""
-
-    def __init__(self, c_res: float, input_dim: int = ACTOR_INPUT_DIM, hidden: int = HIDDEN):
+    def __init__(self, context_dim: int = ACTOR_INPUT_DIM + 1, residual_dim: int = 6):
         super().__init__()
-        if not c_res > 0:
-            raise ValueError("c_res must be positive")
-        self.c_res = float(c_res)
-        self.body = mlp(input_dim, 6, hidden)
-        nn.init.zeros_(self.body[-1].weight)
-        nn.init.zeros_(self.body[-1].bias)
+        self.context_dim = context_dim
+        self.body = mlp(context_dim + residual_dim, 1)
+        with torch.no_grad():
+            self.body[0].weight[:, context_dim:] = 0.0
 
-    def forward(self, z: torch.Tensor) -> torch.Tensor:
-        return self.c_res * torch.tanh(self.body(z))
+    def forward(self, xi: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+        return self.body(torch.cat([xi, delta], dim=-1)).squeeze(-1)

@@ -34,8 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from forcerft_drake.actions import POSE, to_model
-from forcerft_drake.rl.networks import ACTOR_INPUT_DIM
-from forcerft_drake.systems.residual_actor import INPUT_MASKS, wrench_increment
+from forcerft_drake.residual_features import ACTOR_INPUT_DIM, actor_input, wrench_increment
 from forcerft_drake.systems.safety_filter import (
     DEFAULT_LIMITS,
     REJECTED,
@@ -108,13 +107,6 @@ def agrees(record) -> bool:
 
 def _segment_ends(record) -> dict[int, str]:
     return {int(s["ended"]): s["cause"] for s in record.segments}
-
-
-def actor_input(stats, s, w, dw, b, mask) -> np.ndarray:
-    """z_n exactly as the ResidualActor forms it (R13)."""
-    z = np.concatenate([stats.normalize_state(s), stats.normalize_wrench(w),
-                        np.asarray(dw, float) / stats.wrench_std, np.asarray(b, float)])
-    return z * INPUT_MASKS[mask]
 
 
 def normalized_gripper(stats, gripper: float) -> float:

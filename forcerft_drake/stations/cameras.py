@@ -11,7 +11,7 @@ from pydrake.geometry import (
     DepthRenderCamera,
     RenderCameraCore,
 )
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageRgb8U, ImageRgba8U, RgbdSensor
 
@@ -39,17 +39,6 @@ class RgbaToRgb(LeafSystem):
         rgba = self.get_input_port(0).Eval(context)
         image = output.get_mutable_value()
         image.mutable_data[:] = np.asarray(rgba.data)[:, :, :3]
-
-
-def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> RigidTransform:
-    """Camera pose (Drake camera frame: +z forward, +y down) looking from eye at target."""
-    eye = np.asarray(eye, float)
-    z = np.asarray(target, float) - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, np.asarray(up, float))
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return RigidTransform(RotationMatrix(np.column_stack([x, y, z])), eye)
 
 
 def project(X_world_camera: RigidTransform, fov_y: float, width: int, height: int,

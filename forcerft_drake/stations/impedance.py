@@ -6,7 +6,6 @@ the 10 Hz TCP target is accepted (R4), approached by a reference that moves at b
 (error clipping as in SERL), so a distant target can never command a large force.
 """
 
-from __future__ import annotations
 
 from dataclasses import dataclass, field
 

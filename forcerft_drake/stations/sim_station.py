@@ -7,7 +7,6 @@ moment N m about the TCP, base frame, tool load compensated), ``camera_ext`` and
 privileged task outputs (simulation only; never given to a policy).
 """
 
-from __future__ import annotations
 
 from dataclasses import dataclass, field
 from types import SimpleNamespace
@@ -21,13 +20,18 @@ from pydrake.geometry import (
     RenderEngineVtkParams,
     Role,
 )
-from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from forcerft_drake.model_files import object_path
-from forcerft_drake.stations.cameras import RgbaToRgb, look_at, make_rgbd_sensor
+from forcerft_drake.stations.cameras import RgbaToRgb, make_rgbd_sensor
+from forcerft_drake.stations.cell import (
+    EXTERNAL_CAMERA_FOV,
+    EXTERNAL_CAMERA_POSE,
+    WRIST_CAMERA_FOV,
+    WRIST_CAMERA_POSE,
+)
 from forcerft_drake.stations.ft_sensor import WristForceTorqueSensor
 from forcerft_drake.stations.impedance import CartesianImpedanceController, ImpedanceParams
 from forcerft_drake.stations.kinematics import (
@@ -37,20 +41,11 @@ from forcerft_drake.stations.kinematics import (
     add_arm_and_tool,
     vector_to_pose,
 )
+from forcerft_drake.stations.task_protocol import StationInitialState, StationTask
 from forcerft_drake.stations.tcp_sensor import TcpStateSensor
-from forcerft_drake.tasks.base import InitialState, Task
 
 TOOL_BODIES = ["gripper_base", "left_finger", "right_finger"]
 
-
-
-# D435i-like, in front of and above the workspace, looking back at it. Calibrated
-# extrinsics a real cell has too: the wiping detector projects the board with them.
-EXTERNAL_CAMERA_POSE = look_at([1.05, 0.0, 0.55], [0.5, 0.0, 0.0])
-EXTERNAL_CAMERA_FOV = 1.0  # rad, vertical
-# D405-like, on the gripper body (pose in gripper_base), looking along the fingers.
-WRIST_CAMERA_POSE = RigidTransform(RotationMatrix.MakeXRotation(-0.45), [0.0, -0.07, 0.095])
-WRIST_CAMERA_FOV = 1.4  # rad, vertical
 
 @dataclass
 class StationConfig:
@@ -62,7 +57,7 @@ class StationConfig:
     impedance: ImpedanceParams = field(default_factory=ImpedanceParams)
 
     @classmethod
-    def from_dict(cls, data: dict) -> StationConfig:
+    def from_dict(cls, data: dict) -> "StationConfig":
         data = dict(data)
         impedance = ImpedanceParams(**data.pop("impedance", {}))
         return cls(impedance=impedance, **data)
@@ -71,7 +66,8 @@ class StationConfig:
 class SimStation(Diagram):
     """MultibodyPlant (hydroelastic contact) + Cartesian impedance control + sensors."""
 
-    def __init__(self, task: Task, init: InitialState, config: StationConfig | None = None,
+    def __init__(self, task: StationTask, init: StationInitialState,
+                 config: StationConfig | None = None,
                  meshcat: Meshcat | None = None):
         super().__init__()
         self.task, self.init = task, init

@@ -19,20 +19,13 @@ The network is a parameter, not state: the learner swaps weights between decisio
 from __future__ import annotations
 
 import numpy as np
-import torch
 from pydrake.systems.framework import LeafSystem
 
+from forcerft_drake import residual_features
 from forcerft_drake.actions import ActionNormalizer, compose_proposal
 from forcerft_drake.errors import ForceRFTError
-from forcerft_drake.rl.networks import ACTOR_INPUT_DIM, ResidualPolicyNet
-
-DT_REF = 0.1  # s (R14)
-INPUT_MASKS = {
-    "full": np.ones(ACTOR_INPUT_DIM),
-    # R30 ablations: without dw; without residual wrist feedback (neither w nor dw).
-    "no_dw": np.r_[np.ones(13), np.zeros(6), np.ones(6)],
-    "no_wrist": np.r_[np.ones(7), np.zeros(12), np.ones(6)],
-}
+from forcerft_drake.residual_features import DT_REF, INPUT_MASKS, wrench_increment
+from forcerft_drake.residual_policy import ResidualPolicyNet, infer_residual
 
 # Discrete state layout: the command, the segment's previous decision (R14) and the record
 # of the latest decision (what the EpisodeRecorder logs and the learner learns from).
@@ -55,13 +48,6 @@ def split_decision(vector) -> dict[str, np.ndarray]:
     return out
 
 
-def wrench_increment(w, t, previous_w, previous_t, has_previous: bool) -> np.ndarray:
-    """R14: dw_n = (dt_ref / (t_n - t_n-)) (w_n - w_n-); zero at a segment's first decision."""
-    if not has_previous or t <= previous_t:
-        return np.zeros(6)
-    return (DT_REF / (t - previous_t)) * (np.asarray(w, float) - np.asarray(previous_w, float))
-
-
 class ResidualActor(LeafSystem):
     """Inputs ``tcp_state`` (7), ``wrench`` (6, filtered), ``base_command`` (6, b_n),
     ``base_gripper`` (1), ``takeover`` (1), ``selection`` (3: valid, chunk id, slot).
@@ -78,7 +64,7 @@ class ResidualActor(LeafSystem):
                                 f"(choose from {', '.join(INPUT_MASKS)})")
         self._stats = stats
         self._normalizer: ActionNormalizer = stats.action
-        self._mask = INPUT_MASKS[input_mask]
+        self._input_mask = input_mask
         self._network = network
         self._tcp_state = self.DeclareVectorInputPort("tcp_state", 7)
         self._wrench = self.DeclareVectorInputPort("wrench", 6)
@@ -121,16 +107,12 @@ class ResidualActor(LeafSystem):
     # -- decisions --------------------------------------------------------------------------
     def actor_input(self, s, w, dw, b) -> np.ndarray:
         """z_n of R13, normalized and masked."""
-        z = np.concatenate([self._stats.normalize_state(s), self._stats.normalize_wrench(w),
-                            np.asarray(dw, float) / self._stats.wrench_std, np.asarray(b)])
-        return z * self._mask
+        return residual_features.actor_input(self._stats, s, w, dw, b, self._input_mask)
 
     def residual(self, z: np.ndarray) -> np.ndarray:
         if self._network is None:
             return np.zeros(6)
-        with torch.inference_mode():
-            out = self._network(torch.as_tensor(z, dtype=torch.float32)[None])[0]
-        return out.double().numpy()
+        return infer_residual(self._network, z)
 
     def _decide(self, context, discrete_state):
         x = context.get_discrete_state(self._state).value().copy()

@@ -31,9 +31,8 @@ when the source still outputs the proposal it decided one period earlier. So the
 no decision of delay, and a source whose outputs are state (the ResidualActor) forms no loop.
 """
 
-from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -56,12 +55,16 @@ FLAG_NAMES = {NONFINITE: "nonfinite", JUMP: "jump", WORKSPACE: "workspace", CONE
 DOWN = np.array([0.0, 0.0, -1.0])
 
 
-@dataclass(frozen=True)
+@dataclass
 class SafetyLimits:
+    """The filter's limits: a scenario's ``limits`` section (scenario.py), recorded with
+    every episode so that R22/R25's checks use what the filter used. Not frozen, as Drake's
+    typed YAML loader fills fields in place; nothing mutates a shared instance."""
+
     # Inside the station's protective-stop box ([0.2, -0.45, -0.02] - [0.85, 0.45, 0.7]) so
     # that a filtered command never trips the workspace stop.
-    workspace_lower: tuple = (0.25, -0.40, 0.0)
-    workspace_upper: tuple = (0.80, 0.40, 0.60)
+    workspace_lower: list[float] = field(default_factory=lambda: [0.25, -0.40, 0.0])
+    workspace_upper: list[float] = field(default_factory=lambda: [0.80, 0.40, 0.60])
     cone_angle: float = 0.45  # rad between the tool z axis and straight down
     gripper_min: float = 0.0  # m
     gripper_max: float = 0.085  # m (2F-85 stroke)
@@ -111,7 +114,7 @@ def _keep_rotation_step(R_prev, R, limits: SafetyLimits, iterations: int = 12):
     return np.where(bad[..., None, None], fallback, R)
 
 
-def filter_commands(target, gripper, previous, limits: SafetyLimits = SafetyLimits()):
+def filter_commands(target, gripper, previous, limits: SafetyLimits = DEFAULT_LIMITS):
     """Batched checks of R4. ``target`` (..., 6) absolute TCP poses, ``gripper`` (...,)
     openings, ``previous`` (..., 7) last accepted commands (finite). Returns
     ``(accepted (..., 7), outcome (...,), flags (...,))``."""
@@ -119,7 +122,7 @@ def filter_commands(target, gripper, previous, limits: SafetyLimits = SafetyLimi
         return _assemble(_check(target, gripper, previous, limits), limits)
 
 
-def passes(target, gripper, previous, limits: SafetyLimits = SafetyLimits()) -> np.ndarray:
+def passes(target, gripper, previous, limits: SafetyLimits = DEFAULT_LIMITS) -> np.ndarray:
     """Whether commands pass every check unmodified (R22, R25). Every flag is decided in
     :func:`_check`, so the cone projection and the output assembly are skipped: the result
     is ``filter_commands(...)[2] == 0`` by construction."""
@@ -219,7 +222,7 @@ def _assemble(c: _Checked, limits: SafetyLimits):
     return accepted, outcome, c.flags
 
 
-def is_safe(command, previous, limits: SafetyLimits = SafetyLimits(), tol=1e-9) -> np.ndarray:
+def is_safe(command, previous, limits: SafetyLimits = DEFAULT_LIMITS, tol=1e-9) -> np.ndarray:
     """Whether accepted commands satisfy every limit (finite, box, cone, gripper, steps);
     the property the filter guarantees for what it outputs."""
     command = np.asarray(command, dtype=float)
@@ -244,7 +247,7 @@ class SafetyFilter(LeafSystem):
     outcome, flags) and ``accepted`` (1). ``initial_command`` (7) is the command accepted
     before the first decision (the station's hold pose)."""
 
-    def __init__(self, initial_command, limits: SafetyLimits = SafetyLimits(),
+    def __init__(self, initial_command, limits: SafetyLimits = DEFAULT_LIMITS,
                  period: float = 0.1):
         super().__init__()
         self._limits = limits

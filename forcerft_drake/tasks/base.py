@@ -31,7 +31,8 @@ class InitialState:
 
 
 class Task(ABC):
-    """A task builds its scene into the station's plant and judges its outcome."""
+    """A task builds its scene into the station's plant and judges its outcome. The calls
+    a station makes on it are its ``stations.task_protocol.StationTask``."""
 
     name: str
     instruction: str

@@ -18,6 +18,9 @@ from forcerft_drake.tasks.base import (
 )
 from forcerft_drake.tasks.insertion import grasp_transform, held_object_pose
 from forcerft_drake.tasks.whiteboard import CELL, WhiteboardMarks, remove_wiped_geometry
+from forcerft_drake.tasks.wiping_detector import WipingDetector
+from forcerft_drake.tasks.wiping_operator import WipingOperator
+from forcerft_drake.tasks.wiping_passes import slide_toward, stroke_span
 
 GRASP_DEPTH = 0.015  # m the eraser top stands above the TCP
 NOMINAL_BOARD_HEIGHT = 0.0125  # m, centre of the board-height distribution
@@ -118,15 +121,11 @@ class Wiping(Task):
                     and state["tcp_speed"] < STOPPED_SPEED)
 
     def make_operator(self, init: InitialState):
-        from forcerft_drake.tasks.wiping_operator import WipingOperator
-
         return WipingOperator(np.r_[init.tcp_pose, init.gripper_command],
                               EraserGrasp(init.params["grasp"]), init.params["strokes"],
                               init.params["board"][2] + ERASER[2] / 2, init.tcp_pose[5])
 
     def make_detector(self, init: InitialState, image_size=(128, 128)):
-        from forcerft_drake.tasks.wiping_detector import WipingDetector
-
         return WipingDetector(init, image_size)
 
     def make_controller(self, kind: str, init: InitialState):
@@ -137,32 +136,6 @@ class Wiping(Task):
     def connect_controller(self, builder, station, controller) -> None:
         if isinstance(controller, WipingController):
             builder.Connect(station.GetOutputPort("ink"), controller.GetInputPort("ink"))
-
-
-def stroke_span(cells, margin: float = 0.03) -> tuple[np.ndarray, np.ndarray]:
-    """The two ends of a wiping pass over a stroke: its end cells extended by ``margin``."""
-    cells = np.asarray(cells, float)
-    start, end = cells[0], cells[-1]
-    direction = end - start
-    n = np.linalg.norm(direction)
-    direction = direction / n if n > 0 else np.array([1.0, 0.0])
-    return start - margin * direction, end + margin * direction
-
-
-def slide_toward(xy, goal, felt_xy, step: float = 0.005,
-                 max_lead: float = 0.015) -> tuple[np.ndarray, bool]:
-    """One decision of a wiping pass: the commanded felt position moves ``step`` toward
-    ``goal`` but leads the felt by at most ``max_lead`` (15 mm: enough impedance force to
-    keep the eraser sliding against ~4 N of friction, not so much that it lurches). Returns
-    the new command and whether the pass reached its goal."""
-    xy, goal, felt_xy = (np.asarray(v, float) for v in (xy, goal, felt_xy))
-    d = goal - xy
-    xy = xy + d * min(1.0, step / max(np.linalg.norm(d), 1e-9))
-    lead = xy - felt_xy
-    if np.linalg.norm(lead) > max_lead:
-        xy = felt_xy + lead * (max_lead / np.linalg.norm(lead))
-    arrived = np.linalg.norm(goal - xy) < 1e-6 and np.linalg.norm(goal - felt_xy) < 0.01
-    return xy, bool(arrived)
 
 
 class EraserGrasp:

@@ -28,8 +28,8 @@ from pydrake.systems.sensors import ImageRgb8U
 
 from forcerft_drake.model_files import BOARD, ERASER
 from forcerft_drake.stations.cameras import project
+from forcerft_drake.stations.cell import EXTERNAL_CAMERA_FOV, EXTERNAL_CAMERA_POSE
 from forcerft_drake.stations.kinematics import vector_to_pose
-from forcerft_drake.stations.sim_station import EXTERNAL_CAMERA_FOV, EXTERNAL_CAMERA_POSE
 
 # Discrete state: last TCP position (3) and its time, TCP height at the last contact, ink
 # pixels.

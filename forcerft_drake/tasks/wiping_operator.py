@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from forcerft_drake.systems.operator_base import Operator
-from forcerft_drake.tasks.wiping import slide_toward, stroke_span
+from forcerft_drake.tasks.wiping_passes import slide_toward, stroke_span
 
 # Memory slots.
 (BEST, T_PROGRESS, FORCE_SINCE, CLEAN_SINCE, T_TAKEOVER, T_RELEASE, TAKEOVERS, CORRECTIONS,
