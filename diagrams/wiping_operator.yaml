@@ -1,7 +1,9 @@
 # Scenario: wiping with the shipped force prior and the task's scripted corrective operator
-# behind a HumanArbiter (takeover and release criteria: tasks/wiping_operator.py). Success
-# with a takeover is not a success by R29; the results count takeovers separately.
+# behind a HumanArbiter (takeover and release criteria: tasks/*_operator.py). Success with a
+# takeover is not a success by R29; the results count takeovers separately. This is the
+# scenario of forcerft online --task wiping. Every other key keeps its default
+# (diagrams/wiping.yaml lists them).
 task: wiping
 controller: force_prior
-operator: scripted
-seed: 0
+operator:
+  kind: scripted

@@ -17,63 +17,85 @@ PRETRAIN_DEFAULTS = {"updates": 8_000, "peak_lr": 5e-4, "warmup": 300, "near_fra
 
 DESCRIPTION = """ForceRFT on Drake: simulated FR3 station, contact tasks and controllers.
 
-commands:
+Every simulation command reads one scenario file (diagrams/*.yaml; --set KEY=VALUE
+overrides a key). commands:
   run       run one episode of a scenario and write summary.json, replay.html, diagram.svg
             (and episode.mcap, the decision record, for the prior controllers)
   draw      render a scenario's diagram graph to SVG or PNG
   evaluate  run many seeded episodes of a scenario and count successes (R29)
   collect-demos  record scripted-expert demonstrations as a LeRobotDataset v3
   train-prior    supervised fine-tuning of the force prior or the SmolVLA-SFT baseline (R7)
-  online         human-in-the-loop residual RL with the scripted operator (R18-R27, R30)
+  online         human-in-the-loop residual RL with an operator in the loop (R18-R27, R30)
   render-corpus      render the station's randomized scenes for backbone pretraining
   pretrain-backbone  pretrain the prior's vision-language backbone on that corpus
 """
 
 
-def _scenario_and_task(path: str):
-    from forcerft_drake.scenario import load_scenario
+def _scenario(args, overrides: dict, operator_default: bool = False):
+    """The scenario of a command: its file (or ``--task``'s shipped one), then ``--set``
+    KEY=VALUE pairs, then the command's own flags (each overrides one key)."""
+    from forcerft_drake.scenario import default_scenario, load_scenario, parse_override
+
+    path = getattr(args, "scenario", None)
+    task = getattr(args, "task", None)
+    if path is None:
+        if task is None:
+            raise ForceRFTError("give a scenario file (see diagrams/) or --task TASK")
+        path = default_scenario(task, operator=operator_default)
+    merged = dict(parse_override(text) for text in getattr(args, "set", None) or [])
+    merged.update({key: value for key, value in overrides.items() if value is not None})
+    scenario = load_scenario(path, merged)
+    if task is not None and scenario.task != task:
+        raise ForceRFTError(f"scenario {path} is for task {scenario.task}, not {task}")
+    return scenario
+
+
+def _preflight(scenario, devices: bool = True) -> None:
+    """Load and check the prior, the actor and the operator's device before anything is
+    written, so that a bad checkpoint or an absent device is one line and no output."""
+    from forcerft_drake.scenario import PRIOR_CONTROLLERS
+
+    if scenario.controller not in PRIOR_CONTROLLERS:
+        return
+    from forcerft_drake.episode import (
+        check_operator_device,
+        load_checked_prior,
+        load_scenario_actor,
+    )
     from forcerft_drake.tasks import make_task
 
-    scenario = load_scenario(path)
-    return scenario, make_task(scenario.task)
+    load_checked_prior(make_task(scenario.task), scenario.controller, scenario.station,
+                       scenario.prior.checkpoint)
+    load_scenario_actor(scenario)
+    if devices:
+        check_operator_device(scenario.operator)
 
 
-def _check_prior(task, controller: str, scenario) -> None:
-    """Load and check a prior controller's checkpoint before anything is written."""
-    from forcerft_drake.controller import PRIOR_CONTROLLERS
-
-    if controller in PRIOR_CONTROLLERS:
-        from forcerft_drake.episode import load_checked_prior
-
-        load_checked_prior(task, controller, scenario.station, scenario.prior)
-
-
-def _with_actor(args, scenario, controller):
-    """Apply ``--actor`` and load the residual actor once, so a bad checkpoint fails before
-    anything is written. Returns the scenario and (weights, input mask) or None."""
-    import dataclasses
-
-    actor = getattr(args, "actor", None) or scenario.actor
-    if actor is None:
-        return scenario, None
-    if controller != "force_prior":
-        raise ForceRFTError("--actor (a residual actor) runs on the force_prior controller only")
-    from forcerft_drake.rl.checkpoints import load_actor
-
-    loaded = load_actor(actor)
-    return dataclasses.replace(scenario, actor=str(Path(actor).resolve())), loaded
+def _add_scenario_arguments(parser, task: bool = False) -> None:
+    if task:
+        parser.add_argument("scenario", nargs="?", help="scenario YAML file (see diagrams/); "
+                            "default: --task's shipped scenario")
+        parser.add_argument("--task", help="shorthand for the task's shipped scenario "
+                            "(plug_insertion, ring_on_peg or wiping)")
+    else:
+        parser.add_argument("scenario", help="scenario YAML file (see diagrams/)")
+    parser.add_argument("--set", action="append", metavar="KEY=VALUE",
+                        help="override one scenario key, e.g. --set "
+                        "station.impedance.max_force=40 (repeatable)")
 
 
 def cmd_run(args) -> int:
     from forcerft_drake.episode import run_episode
     from forcerft_drake.outputs import fresh_directory, write_atomic
     from forcerft_drake.render import render_graphviz
+    from forcerft_drake.scenario import PRIOR_CONTROLLERS
 
-    scenario, task = _scenario_and_task(args.scenario)
-    seed = scenario.seed if args.seed is None else args.seed
-    controller = args.controller or scenario.controller
-    _check_prior(task, controller, scenario)
-    scenario, actor = _with_actor(args, scenario, controller)
+    scenario = _scenario(args, {"seed": args.seed, "controller": args.controller,
+                                "operator.kind": args.operator,
+                                "actor.checkpoint": args.actor,
+                                "prior.checkpoint": args.prior})
+    _preflight(scenario)
+    seed = scenario.seed
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}_seed{seed}_{stamp}"
     out = fresh_directory(out)
@@ -82,33 +104,31 @@ def cmd_run(args) -> int:
         from pydrake.geometry import Meshcat
 
         meshcat = Meshcat()
-    print(f"running {scenario.name} ({task.name}, {controller} controller, seed {seed})",
-          file=sys.stderr)
+    print(f"running {scenario.name} ({scenario.task}, {scenario.controller} controller, seed "
+          f"{seed})", file=sys.stderr)
     from tqdm import tqdm
 
+    from forcerft_drake.tasks import make_task
+
+    task = make_task(scenario.task)
     with tqdm(total=task.time_limit, unit="sim s", disable=args.quiet,
               bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}]") as bar:
         def progress(t):
             bar.update(t - bar.n)
 
-        from forcerft_drake.controller import PRIOR_CONTROLLERS
-
-        record = (out / "episode.mcap" if controller in PRIOR_CONTROLLERS
+        record = (out / "episode.mcap" if scenario.controller in PRIOR_CONTROLLERS
                   and not args.no_record else None)
-        result, diagram = run_episode(task, seed, controller, scenario.station, meshcat,
-                                      progress, prior_path=scenario.prior,
-                                      prior_latency=scenario.prior_latency,
-                                      record_path=record,
-                                      operator=args.operator or scenario.operator,
-                                      actor_weights=actor[0] if actor else None,
-                                      input_mask=actor[1] if actor else "full")
+        result, bundle = run_episode(scenario, seed, task=task, meshcat=meshcat,
+                                     progress=progress, record_path=record)
     summary = result.to_dict()
     summary["scenario"] = scenario.name
+    summary["scenario_settings"] = scenario.to_dict()
     summary["instruction"] = task.instruction
     write_atomic(out / "summary.json", json.dumps(summary, indent=2))
     if meshcat is not None:
         write_atomic(out / "replay.html", meshcat.StaticHtml())
-    write_atomic(out / "diagram.svg", render_graphviz(diagram.GetGraphvizString(2), "svg"))
+    write_atomic(out / "diagram.svg", render_graphviz(bundle.diagram.GetGraphvizString(2),
+                                                      "svg"))
     verdict = "success" if result.success else (
         f"protective stop ({result.stop_cause})" if result.protective_stop else
         "object lost outside its goal (reset needed)" if result.reset_needed else "timeout")
@@ -122,19 +142,18 @@ def cmd_draw(args) -> int:
     from forcerft_drake.outputs import fresh_file, write_atomic
     from forcerft_drake.render import render_graphviz
 
-    scenario, task = _scenario_and_task(args.scenario)
-    controller = args.controller or scenario.controller
-    _check_prior(task, controller, scenario)
+    scenario = _scenario(args, {"controller": args.controller,
+                                "operator.kind": args.operator,
+                                "prior.checkpoint": args.prior})
+    _preflight(scenario, devices=False)
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}_diagram.svg"
     fmt = out.suffix.lstrip(".").lower()
     if fmt not in ("svg", "png"):
         raise ForceRFTError(f"unsupported diagram format {out.suffix!r} (use .svg or .png)")
     out = fresh_file(out)
-    init = task.sample_initial_state(scenario.seed)
-    diagram, _, _ = build_episode(task, init, controller, scenario.station,
-                                  prior_path=scenario.prior,
-                                  prior_latency=scenario.prior_latency)
-    write_atomic(out, render_graphviz(diagram.GetGraphvizString(args.depth), fmt))
+    # A drawing needs the operator's system, not its device: a still one stands in.
+    bundle = build_episode(scenario, scenario.seed, devices=False)
+    write_atomic(out, render_graphviz(bundle.diagram.GetGraphvizString(args.depth), fmt))
     print(f"wrote {out}")
     return 0
 
@@ -143,19 +162,18 @@ def cmd_evaluate(args) -> int:
     from forcerft_drake.evaluation import evaluate
     from forcerft_drake.outputs import fresh_file, write_atomic
 
-    scenario, task = _scenario_and_task(args.scenario)
-    controller = args.controller or scenario.controller
-    _check_prior(task, controller, scenario)
-    scenario, _ = _with_actor(args, scenario, controller)
-    if args.episodes < 1:
-        raise ForceRFTError("--episodes must be at least 1")
+    scenario = _scenario(args, {"controller": args.controller,
+                                "actor.checkpoint": args.actor,
+                                "prior.checkpoint": args.prior,
+                                "evaluation.episodes": args.episodes,
+                                "evaluation.first_seed": args.first_seed,
+                                "evaluation.jobs": args.jobs})
+    _preflight(scenario)
     out = fresh_file(Path(args.out))
-    report = evaluate(scenario, controller, range(args.first_seed,
-                                                  args.first_seed + args.episodes),
-                      jobs=args.jobs, quiet=args.quiet)
+    report = evaluate(scenario, quiet=args.quiet)
     write_atomic(out, json.dumps(report, indent=2))
-    print(f"{task.name} / {report['controller']}: {report['successes']}/{report['episodes']} "
-          f"successes; wrote {out}")
+    print(f"{scenario.task} / {report['controller']}: {report['successes']}/"
+          f"{report['episodes']} successes; wrote {out}")
     return 0
 
 
@@ -163,26 +181,15 @@ def cmd_collect_demos(args) -> int:
     from tqdm import tqdm
 
     from forcerft_drake.demos import collect_demos
-    from forcerft_drake.stations.sim_station import StationConfig
-    from forcerft_drake.tasks import make_task
 
-    make_task(args.task)  # an unknown task fails before anything is created
-    config = StationConfig()
-    if args.scenario:
-        from forcerft_drake.scenario import load_scenario
-
-        scenario = load_scenario(args.scenario)
-        if scenario.task != args.task:
-            raise ForceRFTError(f"scenario {args.scenario} is for task {scenario.task}, "
-                                f"not {args.task}")
-        config = scenario.station
+    scenario = _scenario(args, {})  # an unknown task fails before anything is created
     with tqdm(total=args.episodes, unit="demo", disable=args.quiet) as bar:
         def progress(summary, result):
             bar.set_postfix(attempts=summary.attempts, failed=len(summary.seeds_failed))
             bar.update(len(summary.seeds_kept) - bar.n)
 
-        summary = collect_demos(args.task, args.episodes, Path(args.out), args.first_seed,
-                                args.max_attempts, config, progress)
+        summary = collect_demos(scenario, args.episodes, Path(args.out), args.first_seed,
+                                args.max_attempts, progress)
     print(f"{summary.task}: {len(summary.seeds_kept)} demonstrations from {summary.attempts} "
           f"attempts ({summary.frames} frames, {summary.wall_time:.0f} s); wrote {args.out}")
     return 0
@@ -212,26 +219,33 @@ def cmd_train_prior(args) -> int:
 
 
 def cmd_online(args) -> int:
+    import dataclasses
+
     from tqdm import tqdm
 
     from forcerft_drake.controller import resolve_prior
-    from forcerft_drake.online import VARIANTS, OnlineConfig, OnlineRun, simulated_runner
+    from forcerft_drake.online import OnlineConfig, OnlineRun, simulated_runner
     from forcerft_drake.prior.demo_data import PriorStats
-    from forcerft_drake.tasks import make_task
 
-    task = make_task(args.task)
-    if args.variant not in VARIANTS:
-        raise ForceRFTError(f"unknown variant {args.variant!r}")
-    if args.budget_minutes <= 0:
-        raise ForceRFTError("--budget-minutes must be positive")
-    if task.make_operator(task.sample_initial_state(0)) is None:
-        raise ForceRFTError(f"task {task.name} has no scripted operator yet")
-    checkpoint = resolve_prior(task.name, "force_prior", args.prior)
-    config = OnlineConfig(task=task.name, variant=args.variant,
-                          budget_minutes=args.budget_minutes, seed=args.seed)
+    scenario = _scenario(args, {"online.variant": args.variant,
+                                "online.budget_minutes": args.budget_minutes,
+                                "online.seed": args.seed,
+                                "prior.checkpoint": args.prior}, operator_default=True)
+    if scenario.controller != "force_prior":
+        raise ForceRFTError(f"controller: online learning refines the force_prior, not "
+                            f"{scenario.controller}")
+    if scenario.operator.kind == "none":
+        raise ForceRFTError("operator.kind: online learning needs an operator (scripted, "
+                            "spacemouse or keyboard)")
+    if scenario.actor.checkpoint is not None:
+        raise ForceRFTError("actor.checkpoint: an online run starts its own actor (use "
+                            "--resume to continue a run)")
+    _preflight(scenario)
+    checkpoint = resolve_prior(scenario.task, "force_prior", scenario.prior.checkpoint)
+    config = OnlineConfig(task=scenario.task, **dataclasses.asdict(scenario.online))
     out = Path(args.out)
-    run = OnlineRun(config, out, PriorStats.load(checkpoint),
-                    simulated_runner(task.name, args.prior), resume=args.resume)
+    run = OnlineRun(config, out, PriorStats.load(checkpoint), simulated_runner(scenario),
+                    resume=args.resume)
     total = config.budget_minutes * 60
     with tqdm(total=total, initial=total - run.budget_left(), unit="sim s",
               disable=args.quiet,
@@ -242,7 +256,7 @@ def cmd_online(args) -> int:
                             n_td=metrics["n_td"], cycles=metrics["cycles"])
 
         counters = run.run(progress)
-    print(f"{task.name} / {args.variant}: {counters['episodes']} episodes, "
+    print(f"{scenario.task} / {config.variant}: {counters['episodes']} episodes, "
           f"{counters['takeovers']} takeovers, {run.learner.schedule.cycles_done} joint "
           f"cycles; wrote {out}")
     return 0
@@ -289,21 +303,22 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
+    operators = ["none", "scripted", "spacemouse", "keyboard"]
     run = sub.add_parser("run", help="run one episode of a scenario",
                          description="Run one simulated episode and write summary.json, a "
                          "self-contained Meshcat replay.html and the diagram's diagram.svg.")
-    run.add_argument("scenario", help="scenario YAML file (see diagrams/)")
-    run.add_argument("--seed", type=int, help="initial-state seed (default: the scenario's)")
+    _add_scenario_arguments(run)
+    run.add_argument("--seed", type=int, help="initial-state seed (key seed)")
     run.add_argument("--out", help="output directory, must be new or empty "
                      "(default: runs/<scenario>_seed<N>_<time>)")
-    run.add_argument("--controller", choices=CONTROLLER_CHOICES,
-                     help="override the scenario's controller")
-    run.add_argument("--no-replay", action="store_true", help="skip the Meshcat replay")
+    run.add_argument("--controller", choices=CONTROLLER_CHOICES, help="key controller")
+    run.add_argument("--prior", help="prior checkpoint directory (key prior.checkpoint)")
     run.add_argument("--actor", help="online checkpoint (or run directory): run ForceRFT, "
-                     "the force prior with this residual actor")
-    run.add_argument("--operator", choices=["none", "scripted"],
-                     help="the scripted corrective operator behind a HumanArbiter (prior "
-                     "controllers; default: the scenario's)")
+                     "the force prior with this residual actor (key actor.checkpoint)")
+    run.add_argument("--operator", choices=operators,
+                     help="who may take over behind a HumanArbiter (key operator.kind; "
+                     "prior controllers)")
+    run.add_argument("--no-replay", action="store_true", help="skip the Meshcat replay")
     run.add_argument("--no-record", action="store_true",
                      help="skip the MCAP episode record (written for prior controllers)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -311,43 +326,45 @@ def build_parser() -> argparse.ArgumentParser:
 
     draw = sub.add_parser("draw", help="render a scenario's diagram graph",
                           description="Render the episode diagram of a scenario with pydot.")
-    draw.add_argument("scenario", help="scenario YAML file")
+    _add_scenario_arguments(draw)
     draw.add_argument("--out", help="output .svg or .png, must not exist "
                       "(default: runs/<scenario>_diagram.svg)")
-    draw.add_argument("--controller", choices=CONTROLLER_CHOICES,
-                      help="override the scenario's controller")
+    draw.add_argument("--controller", choices=CONTROLLER_CHOICES, help="key controller")
+    draw.add_argument("--prior", help="prior checkpoint directory (key prior.checkpoint)")
+    draw.add_argument("--operator", choices=operators, help="key operator.kind")
     draw.add_argument("--depth", type=int, default=1,
                       help="subdiagram depth to expand (default 1)")
     draw.set_defaults(func=cmd_draw)
 
     ev = sub.add_parser("evaluate", help="success count over seeded episodes",
-                        description="Run --episodes seeded episodes (seeds first-seed, "
-                        "first-seed+1, ...) and write per-episode results as JSON.")
-    ev.add_argument("scenario", help="scenario YAML file")
-    ev.add_argument("--controller", choices=CONTROLLER_CHOICES,
-                    help="override the scenario's controller")
-    ev.add_argument("--episodes", type=int, default=30)
+                        description="Run the scenario's evaluation.episodes seeded episodes "
+                        "(seeds evaluation.first_seed, +1, ...) and write per-episode results "
+                        "as JSON.")
+    _add_scenario_arguments(ev)
+    ev.add_argument("--controller", choices=CONTROLLER_CHOICES, help="key controller")
+    ev.add_argument("--prior", help="prior checkpoint directory (key prior.checkpoint)")
+    ev.add_argument("--episodes", type=int, help="key evaluation.episodes (default 30)")
     ev.add_argument("--actor", help="online checkpoint (or run directory): evaluate ForceRFT, "
-                    "the force prior with this residual actor")
-    ev.add_argument("--first-seed", type=int, default=1000)
-    ev.add_argument("--jobs", type=int, default=1, help="parallel worker processes")
+                    "the force prior with this residual actor (key actor.checkpoint)")
+    ev.add_argument("--first-seed", type=int, help="key evaluation.first_seed (default 1000)")
+    ev.add_argument("--jobs", type=int, help="parallel worker processes (key "
+                    "evaluation.jobs, default 1)")
     ev.add_argument("--out", required=True, help="output JSON file, must not exist")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
     ev.set_defaults(func=cmd_evaluate)
 
     demos = sub.add_parser(
         "collect-demos", help="record scripted-expert demonstrations (LeRobotDataset v3)",
-        description="Run the scripted expert on seeds first-seed, first-seed+1, ... and keep "
-        "the successful episodes as a LeRobotDataset v3 (30 Hz, two RGB videos through pyav, "
-        "observation.state, observation.wrench, action).")
-    demos.add_argument("--task", required=True, help="plug_insertion, ring_on_peg or wiping")
+        description="Run the scenario task's scripted expert on its station on seeds "
+        "first-seed, first-seed+1, ... and keep the successful episodes as a LeRobotDataset v3 "
+        "(30 Hz, two RGB videos through pyav, observation.state, observation.wrench, action).")
+    _add_scenario_arguments(demos, task=True)
     demos.add_argument("--episodes", type=int, default=50, help="successful episodes to keep")
     demos.add_argument("--out", required=True, help="dataset directory, must be new or empty")
     demos.add_argument("--first-seed", type=int, default=0,
                        help="first initial-state seed (default 0; evaluation uses 1000+)")
     demos.add_argument("--max-attempts", type=int,
                        help="give up after this many episodes (default 3x --episodes)")
-    demos.add_argument("--scenario", help="take station parameters from this scenario file")
     demos.add_argument("--quiet", action="store_true", help="no progress bar")
     demos.set_defaults(func=cmd_collect_demos)
 
@@ -381,18 +398,21 @@ def build_parser() -> argparse.ArgumentParser:
     train.set_defaults(func=cmd_train_prior)
 
     online = sub.add_parser(
-        "online", help="online residual RL with the scripted operator (R18-R27)",
-        description="Run episodes of the force prior + residual actor with the task's scripted "
-        "operator in the loop; learn between episodes from their MCAP records (replay rules "
-        "R20-R22, twin critics, the R27 schedule); checkpoints every 500 joint cycles and at "
-        "the end. The budget counts simulated time of data collection (R30).")
-    online.add_argument("--task", required=True)
-    online.add_argument("--variant", default="forcerft",
-                        choices=["forcerft", "residual-imitation", "no-dw", "no-wrist"])
-    online.add_argument("--budget-minutes", type=float, default=30.0)
+        "online", help="online residual RL with an operator in the loop (R18-R27)",
+        description="Run episodes of the force prior + residual actor with the scenario's "
+        "operator in the loop (--task T: the task's scripted operator, "
+        "diagrams/T_operator.yaml); learn between episodes from their MCAP records (replay "
+        "rules R20-R22, twin critics, the R27 schedule); checkpoints every 500 joint cycles "
+        "and at the end. The budget counts simulated time of data collection (R30).")
+    _add_scenario_arguments(online, task=True)
+    online.add_argument("--variant", choices=["forcerft", "residual-imitation", "no-dw",
+                                              "no-wrist"], help="key online.variant")
+    online.add_argument("--budget-minutes", type=float, help="key online.budget_minutes "
+                        "(default 30)")
     online.add_argument("--out", required=True, help="run directory (new, or --resume)")
-    online.add_argument("--prior", help="force-prior checkpoint (default: the shipped one)")
-    online.add_argument("--seed", type=int, default=0)
+    online.add_argument("--prior", help="force-prior checkpoint (key prior.checkpoint; "
+                        "default: the shipped one)")
+    online.add_argument("--seed", type=int, help="key online.seed")
     online.add_argument("--resume", action="store_true")
     online.add_argument("--quiet", action="store_true")
     online.set_defaults(func=cmd_online)

@@ -125,4 +125,3 @@ class ForceRFTController(Diagram):
         builder.ExportOutput(scheduler.GetOutputPort("selection"), "selection")
         builder.ExportOutput(filtered, "filtered_wrench")
         builder.BuildInto(self)
-        self.actor = actor

@@ -16,6 +16,7 @@ episode, which has no response, is dropped.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import time
@@ -88,10 +89,14 @@ def label_actions(frames: list[dict]) -> list[dict]:
     return labelled
 
 
-def record_expert_episode(task, seed: int, config):
-    """Run the scripted expert once with the sink attached; returns (result, frames)."""
+def record_expert_episode(scenario, seed: int, task=None):
+    """Run the scripted expert of ``scenario``'s task once with the sink attached; returns
+    (result, frames)."""
     from forcerft_drake.episode import run_episode
+    from forcerft_drake.scenario import OperatorSection
 
+    scenario = dataclasses.replace(scenario, controller="expert", operator=OperatorSection())
+    config = scenario.station
     sinks = []
 
     def attach(builder, station, controller):
@@ -108,7 +113,7 @@ def record_expert_episode(task, seed: int, config):
             builder.Connect(controller.GetOutputPort(name), sink.GetInputPort(name))
         sinks.append(sink)
 
-    result, _ = run_episode(task, seed, "expert", config, add_systems=attach)
+    result, _ = run_episode(scenario, seed, task=task, add_systems=attach)
     return result, label_actions(sinks[0].frames)
 
 
@@ -127,18 +132,16 @@ class DemoCollection:
         return len(self.seeds_kept) + len(self.seeds_failed)
 
 
-def collect_demos(task_name: str, episodes: int, out: Path, first_seed: int = 0,
-                  max_attempts: int | None = None, config=None,
-                  progress=None) -> DemoCollection:
-    """Record ``episodes`` successful expert episodes (seeds first_seed, first_seed + 1, ...)
-    into a new LeRobotDataset at ``out``."""
+def collect_demos(scenario, episodes: int, out: Path, first_seed: int = 0,
+                  max_attempts: int | None = None, progress=None) -> DemoCollection:
+    """Record ``episodes`` successful expert episodes of ``scenario``'s task on its station
+    (seeds first_seed, first_seed + 1, ...) into a new LeRobotDataset at ``out``."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from forcerft_drake.stations.sim_station import StationConfig
     from forcerft_drake.tasks import make_task
 
-    task = make_task(task_name)
-    config = config or StationConfig()
+    task = make_task(scenario.task)
+    config = scenario.station
     if not config.cameras:
         raise ForceRFTError("demonstrations need the cameras (station.cameras: true)")
     if episodes < 1:
@@ -162,7 +165,7 @@ def collect_demos(task_name: str, episodes: int, out: Path, first_seed: int = 0,
                 raise ForceRFTError(
                     f"only {len(summary.seeds_kept)} of {episodes} demonstrations succeeded "
                     f"in {max_attempts} attempts")
-            result, frames = record_expert_episode(task, seed, config)
+            result, frames = record_expert_episode(scenario, seed, task)
             if result.success:
                 for frame in frames:
                     dataset.add_frame({**frame, "task": task.instruction})

@@ -3,6 +3,9 @@ or the time limit (R29)."""
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -75,37 +78,119 @@ def load_checked_prior(task: Task, kind: str, config: StationConfig, prior_path=
     return prior
 
 
-def make_prior_controller(task: Task, init: InitialState, kind: str, config: StationConfig,
-                          prior_path=None, latency: float | None = None,
-                          operator: str | None = None, actor_weights: dict | None = None,
-                          input_mask: str = "full"):
-    """The ForceRFT controller diagram running a trained prior (R8); ``operator="scripted"``
-    puts the task's scripted corrective operator behind a HumanArbiter (R11, R30)."""
-    from forcerft_drake.controller import DEFAULT_LATENCY, ForceRFTController
+def open_operator_device(section):
+    """The human device of an ``operator`` section (spacemouse | keyboard); one that is not
+    there, or a keyboard without a terminal, is a ForceRFTError."""
+    from forcerft_drake.hardware.teleop_devices import Keyboard, SpaceMouse
 
-    prior = load_checked_prior(task, kind, config, prior_path)
-    operator_system = None
-    if operator == "scripted":
-        operator_system = task.make_operator(init)
-        if operator_system is None:
+    if section.kind == "spacemouse":
+        return SpaceMouse()
+    if not sys.stdin.isatty():
+        raise ForceRFTError("the keyboard operator needs a terminal (stdin is not a TTY)")
+    return Keyboard()
+
+
+def check_operator_device(section) -> None:
+    """Fail now, before any output exists, if the operator's device cannot be opened."""
+    if section.kind in ("spacemouse", "keyboard"):
+        device = open_operator_device(section)
+        device.close()
+
+
+def make_operator(section, task: Task, init: InitialState, devices: bool = True):
+    """The operator system of a scenario's ``operator`` section, or None for ``none``.
+    ``devices=False`` gives a human operator a device at rest (drawing the diagram)."""
+    if section.kind == "none":
+        return None
+    if section.kind == "scripted":
+        operator = task.make_operator(init)
+        if operator is None:
             raise ForceRFTError(f"task {task.name} has no scripted operator yet")
-    elif operator not in (None, "none"):
-        raise ForceRFTError(f"unknown operator {operator!r} (none or scripted)")
-    network = None
-    if actor_weights is not None:  # ForceRFT: the residual actor on the prior (R13-R17)
-        from forcerft_drake.actions import residual_bound
-        from forcerft_drake.rl.networks import ResidualPolicyNet
+        return operator
+    from forcerft_drake.hardware.teleop_devices import RecordedReports
+    from forcerft_drake.systems.teleop_operator import TeleopOperator
 
-        network = ResidualPolicyNet(residual_bound(prior.stats.action.std))
-    controller = ForceRFTController(
-        prior, init, config.time_step, DEFAULT_LATENCY if latency is None else latency,
-        network=network, input_mask=input_mask,
-        image_size=(config.camera_width, config.camera_height), operator=operator_system)
-    if actor_weights is not None:
-        controller.actor.set_actor_weights(actor_weights)
-    controller.operator = operator_system
-    controller.prior = prior
-    return controller
+    device = (open_operator_device(section) if devices
+              else RecordedReports([(np.zeros(6), (0, 0))]))
+    return TeleopOperator(np.r_[init.tcp_pose, init.gripper_command], device,
+                          max_speed=section.max_speed,
+                          max_angular_speed=section.max_angular_speed,
+                          deadzone=section.deadzone)
+
+
+@dataclass
+class Actor:
+    """A residual actor for ForceRFT: its weights and the input mask of its variant."""
+
+    weights: dict
+    input_mask: str = "full"
+
+
+def load_scenario_actor(scenario) -> Actor | None:
+    if scenario.actor.checkpoint is None:
+        return None
+    from forcerft_drake.rl.checkpoints import load_actor
+
+    return Actor(*load_actor(scenario.actor.checkpoint))
+
+
+@dataclass
+class EpisodeBundle:
+    """What ``build_episode`` wired, typed: the systems that episode, evaluation and the
+    online loop read after simulating (nothing is attached to the Drake Diagrams)."""
+
+    diagram: object  # the root Diagram
+    station: SimStation
+    controller: object  # ForceRFTController, or the task's scripted controller
+    task: Task
+    init: InitialState
+    scenario: object
+    prior: object = None  # prior.runtime.PriorPolicy of a prior controller
+    operator: object = None  # behind the HumanArbiter
+    detector: object = None  # the frozen reward detector (records only)
+    recorder: object = None  # EpisodeRecorder (records only)
+
+    @property
+    def residual_actor(self):
+        return self.controller.GetSubsystemByName("residual_actor")
+
+
+def weights_hash(weights: dict) -> str:
+    """SHA-256 of a state dict's names and float32 bytes: the actor's identity whether it
+    came from a checkpoint or is the online loop's current one."""
+    import hashlib
+
+    import torch
+
+    digest = hashlib.sha256()
+    for name in sorted(weights):
+        digest.update(name.encode() + b"\0")
+        digest.update(weights[name].detach().to(torch.float32).contiguous().numpy().tobytes())
+    return digest.hexdigest()
+
+
+def _record_metadata(scenario, task: Task, init: InitialState, prior, actor) -> dict:
+    """What an MCAP record carries about how it was made (issue 11): the scenario as loaded,
+    the SafetyFilter's limits (R22/R25 re-check with them), the prior's and the actor's
+    content hashes and the package version."""
+    from forcerft_drake.outputs import package_version
+
+    return {"task": task.name, "controller": scenario.controller, "seed": init.seed,
+            "initial_state": init.to_dict(), "scenario": scenario.to_dict(),
+            "limits": dataclasses.asdict(scenario.limits),
+            "prior": {"path": str(prior.checkpoint), "sha256": prior_hash(prior.checkpoint)},
+            "actor": None if actor is None else {
+                "checkpoint": scenario.actor.checkpoint, "sha256": weights_hash(actor.weights),
+                "input_mask": actor.input_mask},
+            "package_version": package_version()}
+
+
+@functools.cache
+def prior_hash(checkpoint) -> str:
+    """The prior checkpoint's content hash, once per process (episodes share the prior)."""
+    from forcerft_drake.outputs import content_hash
+
+    return content_hash(checkpoint)
 
 
 def add_recorder(builder, station, controller, path, metadata: dict, config: StationConfig):
@@ -126,54 +211,77 @@ def add_recorder(builder, station, controller, path, metadata: dict, config: Sta
     return recorder
 
 
-def build_episode(task: Task, init: InitialState, controller_kind: str,
-                  config: StationConfig | None = None, meshcat=None, add_systems=None,
-                  prior_path=None, prior_latency: float | None = None, record_path=None,
-                  operator: str | None = None, actor_weights: dict | None = None,
-                  input_mask: str = "full"):
-    """Station + controller; ``add_systems(builder, station, controller)`` may add taps
-    (recorders) before the diagram is built."""
-    from forcerft_drake.controller import PRIOR_CONTROLLERS
+def build_episode(scenario, seed: int, *, task: Task | None = None,
+                  init: InitialState | None = None, meshcat=None,
+                  record_path=None, actor: Actor | None = None,
+                  add_systems=None, devices: bool = True) -> EpisodeBundle:
+    """The station and the scenario's controller in one Diagram, for initial state ``seed``.
 
-    config = config or StationConfig()
+    ``task`` replaces the scenario's (tests use variants of a task), ``init`` the initial
+    state of ``seed`` (perturbation studies); ``actor`` replaces the
+    scenario's actor checkpoint (the online loop's current weights); ``record_path`` adds
+    the MCAP recorder and the reward detector (prior controllers);
+    ``add_systems(builder, station, controller)`` may add taps before the diagram is built;
+    ``devices=False`` builds a human operator without opening its device."""
+    from forcerft_drake.controller import PRIOR_CONTROLLERS, ForceRFTController
+    from forcerft_drake.tasks import make_task
+
+    task = task or make_task(scenario.task)
+    init = init or task.sample_initial_state(seed)
+    config = scenario.station
+    kind = scenario.controller
     builder = DiagramBuilder()
     station = builder.AddSystem(SimStation(task, init, config, meshcat))
-    if controller_kind in PRIOR_CONTROLLERS:
-        controller = builder.AddSystem(make_prior_controller(
-            task, init, controller_kind, config, prior_path, prior_latency, operator,
-            actor_weights, input_mask))
+    bundle = EpisodeBundle(None, station, None, task, init, scenario)
+    if kind in PRIOR_CONTROLLERS:
+        bundle.prior = load_checked_prior(task, kind, config, scenario.prior.checkpoint)
+        actor = actor or load_scenario_actor(scenario)
+        bundle.operator = make_operator(scenario.operator, task, init, devices)
+        network = None
+        if actor is not None:  # ForceRFT: the residual actor on the prior (R13-R17)
+            from forcerft_drake.actions import residual_bound
+            from forcerft_drake.residual_policy import ResidualPolicyNet
+
+            network = ResidualPolicyNet(residual_bound(bundle.prior.stats.action.std))
+        controller = builder.AddSystem(ForceRFTController(
+            bundle.prior, init, config.time_step, scenario.prior.latency, network=network,
+            input_mask=actor.input_mask if actor else "full",
+            image_size=(config.camera_width, config.camera_height), limits=scenario.limits,
+            operator=bundle.operator))
+        if actor is not None:
+            controller.GetSubsystemByName("residual_actor").set_actor_weights(actor.weights)
         for name in ("camera_ext", "camera_wrist"):
             builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
         for name in ("held_object_pose", "ink"):  # the scripted operator's view
             if controller.HasInputPort(name):
                 builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
     else:
-        controller = builder.AddSystem(task.make_controller(controller_kind, init))
-    controller.set_name(f"{controller_kind}_controller")
+        controller = builder.AddSystem(task.make_controller(kind, init))
+    controller.set_name(f"{kind}_controller")
+    bundle.controller = controller
     for name in ("tcp_state", "wrench"):
         builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
     for name in ("tcp_target", "gripper_target"):
         builder.Connect(controller.GetOutputPort(name), station.GetInputPort(name))
     task.connect_controller(builder, station, controller)
     if record_path is not None:
-        if controller_kind not in PRIOR_CONTROLLERS:
+        if kind not in PRIOR_CONTROLLERS:
             raise ForceRFTError("episode records need a ForceRFT controller (a prior)")
-        controller.recorder = add_recorder(
+        bundle.recorder = add_recorder(
             builder, station, controller, record_path,
-            {"task": task.name, "controller": controller_kind, "seed": init.seed,
-             "initial_state": init.to_dict()}, config)
-        controller.detector = task.make_detector(init, (config.camera_width,
-                                                        config.camera_height))
-        if controller.detector is not None:
-            builder.AddNamedSystem("reward_detector", controller.detector)
-            for index in range(controller.detector.num_input_ports()):
-                port = controller.detector.get_input_port(index)
+            _record_metadata(scenario, task, init, bundle.prior, actor), config)
+        bundle.detector = task.make_detector(init, (config.camera_width,
+                                                    config.camera_height))
+        if bundle.detector is not None:
+            builder.AddNamedSystem("reward_detector", bundle.detector)
+            for index in range(bundle.detector.num_input_ports()):
+                port = bundle.detector.get_input_port(index)
                 builder.Connect(station.GetOutputPort(port.get_name()), port)
     if add_systems is not None:
         add_systems(builder, station, controller)
-    diagram = builder.Build()
-    diagram.set_name(f"{task.name}_{controller_kind}")
-    return diagram, station, controller
+    bundle.diagram = builder.Build()
+    bundle.diagram.set_name(f"{task.name}_{kind}")
+    return bundle
 
 
 def advance_until_done(simulator, task: Task, station, init: InitialState, on_check=None
@@ -210,22 +318,18 @@ def advance_until_done(simulator, task: Task, station, init: InitialState, on_ch
     return False, False, False, False
 
 
-def run_episode(task: Task, seed: int, controller_kind: str = "expert",
-                config: StationConfig | None = None, meshcat=None,
-                progress=None, add_systems=None, prior_path=None,
-                prior_latency: float | None = None,
-                record_path=None, operator: str | None = None, actor_weights: dict | None = None,
-                input_mask: str = "full") -> tuple[EpisodeResult, object]:
-    """Simulate one episode; returns the result and the built diagram. With ``record_path``
-    the ForceRFT controller's decisions go to an MCAP episode record."""
-    init = task.sample_initial_state(seed)
-    diagram, station, controller = build_episode(task, init, controller_kind, config, meshcat,
-                                                 add_systems, prior_path, prior_latency,
-                                                 record_path, operator, actor_weights,
-                                                 input_mask)
-    if hasattr(controller, "prior"):
-        controller.prior.reset(seed)
-    simulator = Simulator(diagram)
+def run_episode(scenario, seed: int, *, task: Task | None = None, meshcat=None,
+                progress=None, add_systems=None, record_path=None,
+                actor: Actor | None = None) -> tuple[EpisodeResult, EpisodeBundle]:
+    """Simulate one episode of ``scenario`` from initial state ``seed`` (R29); returns the
+    result and what was built. With ``record_path`` the ForceRFT controller's decisions go
+    to an MCAP episode record. ``progress(t)`` is called at every outcome check."""
+    bundle = build_episode(scenario, seed, task=task, meshcat=meshcat,
+                           record_path=record_path, actor=actor, add_systems=add_systems)
+    task, station, init = bundle.task, bundle.station, bundle.init
+    if bundle.prior is not None:
+        bundle.prior.reset(seed)
+    simulator = Simulator(bundle.diagram)
     context = simulator.get_mutable_context()
     station.set_initial_state(context)
     if station.visualizer is not None:
@@ -234,6 +338,7 @@ def run_episode(task: Task, seed: int, controller_kind: str = "expert",
     simulator.Initialize()
     station_context = station.GetMyContextFromRoot(context)
     status_port = station.GetOutputPort("command_status")
+
     def report(t, speed) -> bool:
         progress(t)
         return False  # progress only watches
@@ -245,31 +350,30 @@ def run_episode(task: Task, seed: int, controller_kind: str = "expert",
         station.visualizer.StopRecording()
         station.visualizer.PublishRecording()
     status = status_port.Eval(station_context)
-    if getattr(controller, "recorder", None) is not None:
+    if bundle.recorder is not None:
         terminal = ("success" if success else "protective_stop" if stopped
                     else "reset" if lost else "timeout")
         # The operator's annotation is the task's privileged success predicate; the frozen
         # detector sees only robot observations (R20). None: the task has no detector yet.
         detector, seen = None, {}
-        if controller.detector is not None:
-            detector_context = controller.detector.GetMyContextFromRoot(context)
-            detector = bool(controller.detector.get_output_port().Eval(
+        if bundle.detector is not None:
+            detector_context = bundle.detector.GetMyContextFromRoot(context)
+            detector = bool(bundle.detector.get_output_port().Eval(
                 detector_context)[0] > 0.5)
-            if hasattr(controller.detector, "state"):  # what it based its verdict on
-                seen = controller.detector.state(detector_context)
-        controller.recorder.finish(float(context.get_time()), {
+            if hasattr(bundle.detector, "state"):  # what it based its verdict on
+                seen = bundle.detector.state(detector_context)
+        bundle.recorder.finish(float(context.get_time()), {
             "detector_success": detector, "operator_success": bool(success),
             "terminal": terminal, "details": task.task_state(station, context),
             "detector": seen})
     takeovers = 0
-    if getattr(controller, "operator", None) is not None:
-        takeovers = controller.operator.takeovers(controller.operator.GetMyContextFromRoot(
-            context))
+    if bundle.operator is not None:
+        takeovers = bundle.operator.takeovers(bundle.operator.GetMyContextFromRoot(context))
     result = EpisodeResult(
-        task=task.name, controller=controller_kind, seed=seed, success=success,
+        task=task.name, controller=scenario.controller, seed=seed, success=success,
         duration=float(context.get_time()), protective_stop=stopped,
         stop_cause=StopCause.NAMES[int(status[STATUS_STOP_CAUSE])],
         timed_out=not (success or stopped or lost), wall_time=wall, reset_needed=lost,
         takeovers=takeovers,
         final_task_state=task.task_state(station, context), initial_state=init.to_dict())
-    return result, diagram
+    return result, bundle

@@ -1,4 +1,4 @@
-"""Seeded success counts over many episodes (R29 protocol, scripted controllers)."""
+"""Seeded success counts over many episodes of a scenario (R29 protocol)."""
 
 from __future__ import annotations
 
@@ -9,29 +9,28 @@ from tqdm import tqdm
 
 
 def _episode(args):
-    scenario, controller, seed, actor = args
+    scenario, seed, actor = args
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
 
     torch.set_num_threads(1)
     from forcerft_drake.episode import run_episode
-    from forcerft_drake.tasks import make_task
 
-    weights, mask = actor if actor is not None else (None, "full")
-    result, _ = run_episode(make_task(scenario.task), seed, controller, scenario.station,
-                            prior_path=scenario.prior, prior_latency=scenario.prior_latency,
-                            operator=scenario.operator, actor_weights=weights,
-                            input_mask=mask)
+    result, _ = run_episode(scenario, seed, actor=actor)
     return result.to_dict()
 
 
-def evaluate(scenario, controller: str, seeds, jobs: int = 1, quiet: bool = False) -> dict:
-    actor = None  # (weights, input mask), loaded once for all episodes
-    if scenario.actor is not None:
-        from forcerft_drake.rl.checkpoints import load_actor
+def evaluate(scenario, seeds=None, jobs: int | None = None, quiet: bool = False) -> dict:
+    """Episodes of ``scenario`` on ``seeds`` (default: its ``evaluation`` section's) with
+    ``jobs`` worker processes (default: the section's)."""
+    from forcerft_drake.episode import load_scenario_actor
 
-        actor = load_actor(scenario.actor)
-    work = [(scenario, controller, int(s), actor) for s in seeds]
+    section = scenario.evaluation
+    if seeds is None:
+        seeds = range(section.first_seed, section.first_seed + section.episodes)
+    jobs = section.jobs if jobs is None else jobs
+    actor = load_scenario_actor(scenario)  # loaded once for all episodes
+    work = [(scenario, int(s), actor) for s in seeds]
     results = []
     with tqdm(total=len(work), unit="episode", disable=quiet) as bar:
         if jobs <= 1:
@@ -46,7 +45,8 @@ def evaluate(scenario, controller: str, seeds, jobs: int = 1, quiet: bool = Fals
     results.sort(key=lambda r: r["seed"])
     return {
         "scenario": scenario.name, "task": scenario.task,
-        "controller": "forcerft" if scenario.actor else controller, "actor": scenario.actor,
+        "controller": "forcerft" if scenario.actor.checkpoint else scenario.controller,
+        "actor": scenario.actor.checkpoint, "scenario_settings": scenario.to_dict(),
         "episodes": len(results), "successes": sum(r["success"] for r in results),
         "protective_stops": sum(r["protective_stop"] for r in results),
         "timeouts": sum(r["timed_out"] for r in results),

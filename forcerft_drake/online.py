@@ -246,18 +246,17 @@ def _episode_of(metrics_line: str) -> float:
         return float("inf")
 
 
-def simulated_runner(task_name: str, prior_path=None):
-    """Episodes on the simulated station: the force prior with the residual actor, the
-    task's scripted operator behind the HumanArbiter, an MCAP record each (R30)."""
-    from forcerft_drake.episode import run_episode
+def simulated_runner(scenario):
+    """Episodes of ``scenario`` (the force prior, its station, limits and operator) with the
+    learner's current residual actor, an MCAP record each (R30)."""
+    from forcerft_drake.episode import Actor, run_episode
     from forcerft_drake.tasks import make_task
 
-    task = make_task(task_name)
+    task = make_task(scenario.task)
 
     def run(seed, actor_weights, record_path, input_mask):
-        result, _ = run_episode(task, seed, "force_prior", prior_path=prior_path,
-                                record_path=record_path, operator="scripted",
-                                actor_weights=actor_weights, input_mask=input_mask)
+        result, _ = run_episode(scenario, seed, task=task, record_path=record_path,
+                                actor=Actor(actor_weights, input_mask))
         return result
 
     return run

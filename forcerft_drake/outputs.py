@@ -105,3 +105,30 @@ def publish_checkpoint(out: Path, step: int, state_file: str, write) -> None:
     write_atomic(root / LATEST, name)
     if previous is not None and previous.name != name:
         shutil.rmtree(previous, ignore_errors=True)
+
+
+def content_hash(path: Path) -> str:
+    """SHA-256 of a file, or of a directory's files (their relative paths and bytes, in
+    sorted order): a checkpoint's identity, whatever it is called or where it lies."""
+    import hashlib
+
+    path = Path(path)
+    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
+    digest = hashlib.sha256()
+    for file in files:
+        digest.update(str(file.relative_to(path) if file != path else file.name).encode())
+        digest.update(b"\0")
+        with open(file, "rb") as handle:
+            for block in iter(lambda: handle.read(1 << 20), b""):
+                digest.update(block)
+    return digest.hexdigest()
+
+
+def package_version() -> str:
+    """The installed forcerft_drake version (records and reports say what made them)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("forcerft_drake")
+    except PackageNotFoundError:
+        return "unknown"

@@ -1,66 +1,201 @@
-"""Scenario files (``diagrams/*.yaml``): which task, which controller, station parameters."""
+"""Scenario files (``diagrams/*.yaml``): one typed document that every command reads.
 
-from __future__ import annotations
+The schema is a tree of dataclasses loaded with Drake's ``yaml_load_typed``, the convention
+of Drake's own scenario files and of RussTedrake/manipulation's station: a key the schema
+does not know, or a value of the wrong type, is an error, and a key left out keeps its
+default. Sections:
+
+- ``task``: plug_insertion | ring_on_peg | wiping;
+- ``controller``: expert | nominal | idle | force_prior | smolvla_sft;
+- ``seed``: the initial-state seed of ``forcerft run`` and ``draw``;
+- ``station``: ``kind: sim`` (the simulated FR3 station) and its settings (time step,
+  cameras, the impedance controller and its protective stop);
+- ``prior``: the prior's checkpoint (default: the shipped one of the task and controller)
+  and its simulated inference latency;
+- ``actor``: an online checkpoint whose residual actor runs on the force prior (ForceRFT);
+- ``operator``: none | scripted (the task's corrective operator, R30) | spacemouse |
+  keyboard, behind the HumanArbiter (R11), with the teleoperation speeds;
+- ``limits``: the SafetyFilter's limits (R4);
+- ``online``: the online run (R30): variant, budget, seeds, checkpoint cadence;
+- ``evaluation``: episodes and first seed of ``forcerft evaluate`` (R29).
+
+Checkpoint paths in a file are relative to the file, so a scenario travels with its
+checkpoints; paths given on the command line are relative to the working directory.
+
+Command-line flags override single keys (``overrides``: dotted key paths such as
+``station.impedance.max_force``). Every problem is one ForceRFTError line naming the file
+and the key path.
+
+No ``from __future__ import annotations`` here or in the modules of the schema's classes:
+Drake's loader reads the fields' types at run time and cannot resolve strings.
+"""
 
 import dataclasses
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
 
-from forcerft_drake.controller import PRIOR_CONTROLLERS
 from forcerft_drake.errors import ForceRFTError
-from forcerft_drake.stations.impedance import ImpedanceParams
 from forcerft_drake.stations.sim_station import StationConfig
-from forcerft_drake.tasks import CONTROLLERS, TASKS
+from forcerft_drake.systems.safety_filter import SafetyLimits
 
-ALL_CONTROLLERS = (*CONTROLLERS, *PRIOR_CONTROLLERS)
+# Literal so that loading a scenario does not import the controller (and torch): a test
+# keeps them equal to controller.PRIOR_CONTROLLERS / tasks.CONTROLLERS.
+PRIOR_CONTROLLERS = ("force_prior", "smolvla_sft")
+SCRIPTED_CONTROLLERS = ("expert", "nominal", "idle")
+ALL_CONTROLLERS = (*SCRIPTED_CONTROLLERS, *PRIOR_CONTROLLERS)
+OPERATORS = ("none", "scripted", "spacemouse", "keyboard")
+STATION_KINDS = ("sim",)  # "hardware" arrives with the HardwareStation
+VARIANTS = ("forcerft", "residual-imitation", "no-dw", "no-wrist")  # = rl.checkpoints'
+DIAGRAMS = Path(__file__).resolve().parents[1] / "diagrams"
+
+
+@dataclass
+class StationSection(StationConfig):
+    """``station``: which station, and that kind's settings (the simulated one's now)."""
+
+    kind: str = "sim"
+
+
+@dataclass
+class PriorSection:
+    checkpoint: str | None = None  # default: models/priors/<task>/<controller>
+    latency: float = 0.05  # s of simulated chunk inference time (= controller.DEFAULT_LATENCY)
+
+
+@dataclass
+class ActorSection:
+    checkpoint: str | None = None  # an online checkpoint or run directory (ForceRFT)
+
+
+@dataclass
+class OperatorSection:
+    kind: str = "none"  # none | scripted | spacemouse | keyboard
+    # The human devices' teleoperation (systems/teleop_operator.py).
+    max_speed: float = 0.05  # m/s at full deflection
+    max_angular_speed: float = 0.5  # rad/s
+    deadzone: float = 0.05  # of the axes' [-1, 1]
+
+
+@dataclass
+class OnlineSection:
+    """``online``: the fields of ``online.OnlineConfig`` but the task (a test keeps them
+    equal)."""
+
+    variant: str = "forcerft"
+    budget_minutes: float = 30.0
+    seed: int = 0
+    first_episode_seed: int = 5000  # disjoint from demonstrations (0+) and evaluation (1000+)
+    imitation_updates: int = 50
+    checkpoint_every: int = 500
+    checkpoint_every_episodes: int = 5
+
+
+@dataclass
+class EvaluationSection:
+    episodes: int = 30
+    first_seed: int = 1000
+    jobs: int = 1
 
 
 @dataclass
 class Scenario:
-    name: str
-    task: str
+    task: str = ""
     controller: str = "expert"
     seed: int = 0
-    station: StationConfig = field(default_factory=StationConfig)
-    prior: str | None = None  # checkpoint directory (default: the shipped one of the task)
-    prior_latency: float | None = None  # s of simulated inference time
-    operator: str = "none"  # none | scripted (the task's corrective operator, R30)
-    actor: str | None = None  # online checkpoint: ForceRFT's residual actor on the prior
+    name: str = ""  # default: the file's stem
+    station: StationSection = field(default_factory=StationSection)
+    prior: PriorSection = field(default_factory=PriorSection)
+    actor: ActorSection = field(default_factory=ActorSection)
+    operator: OperatorSection = field(default_factory=OperatorSection)
+    limits: SafetyLimits = field(default_factory=SafetyLimits)
+    online: OnlineSection = field(default_factory=OnlineSection)
+    evaluation: EvaluationSection = field(default_factory=EvaluationSection)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
 
 
-def _check_keys(section: str, data: dict, allowed: set[str]) -> None:
-    unknown = sorted(set(data) - allowed)
-    if unknown:
-        raise ForceRFTError(f"{section}: unknown key(s) {', '.join(unknown)} "
-                            f"(allowed: {', '.join(sorted(allowed))})")
+PATH_KEYS = ("prior.checkpoint", "actor.checkpoint")
 
 
-def _check_types(section: str, obj) -> None:
-    """Each value must have the type of its field's default (ints pass for floats)."""
-    defaults = type(obj)()
-    for f in dataclasses.fields(obj):
-        default = getattr(defaults, f.name) if f.name != "impedance" else None
-        value = getattr(obj, f.name)
-        if default is None or value is None:
+# -- loading --------------------------------------------------------------------------------
+def _describe(hint) -> str:
+    if typing.get_origin(hint) in (typing.Union, __import__("types").UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        return " or ".join(_describe(a) for a in args) + " or null"
+    if typing.get_origin(hint) is list:
+        return f"a list of {_describe(typing.get_args(hint)[0]).removeprefix('a ')}s"
+    return {float: "a number", int: "an integer", bool: "true or false",
+            str: "a string"}.get(hint, getattr(hint, "__name__", str(hint)))
+
+
+def _typed(schema: type, data, defaults, where: str):
+    """``data`` (a YAML mapping) merged into ``defaults`` of dataclass ``schema``, one key at
+    a time through ``yaml_load_typed`` so that an error can name its key path."""
+    from pydrake.common.yaml import yaml_load_typed
+
+    if not isinstance(data, dict):
+        raise ForceRFTError(f"{where or 'the top level'}: expected a mapping, got {data!r}")
+    hints = typing.get_type_hints(schema)
+    result = defaults
+    for key, value in data.items():
+        path = f"{where}.{key}" if where else str(key)
+        if key not in hints:
+            allowed = ", ".join(f.name for f in dataclasses.fields(schema))
+            raise ForceRFTError(f"{path}: unknown key (allowed here: {allowed})")
+        hint = hints[key]
+        if dataclasses.is_dataclass(hint):
+            result = dataclasses.replace(result, **{key: _typed(
+                hint, value or {}, getattr(result, key), path)})
             continue
-        expected = (int, float) if isinstance(default, float) else type(default)
-        if isinstance(value, bool) != isinstance(default, bool) or not isinstance(value,
-                                                                                  expected):
-            raise ForceRFTError(f"{section}.{f.name} must be {type(default).__name__}, "
-                                f"got {value!r}")
-        if isinstance(default, list) and (len(value) != len(default) or not all(
-                isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
-            raise ForceRFTError(f"{section}.{f.name} must be {len(default)} numbers")
+        try:
+            result = yaml_load_typed(schema=schema, data=yaml.safe_dump({key: value}),
+                                     defaults=result, allow_schema_with_no_yaml=True)
+        except (RuntimeError, ValueError, TypeError):
+            raise ForceRFTError(f"{path}: expected {_describe(hint)}, got {value!r}") from None
+    return result
 
 
-def _field_names(cls) -> set[str]:
-    return {f.name for f in dataclasses.fields(cls)}
+def _set(data: dict, dotted: str, value) -> None:
+    keys = dotted.split(".")
+    node = data
+    for key in keys[:-1]:
+        child = node.get(key)
+        if child is None:
+            child = node[key] = {}
+        if not isinstance(child, dict):
+            raise ForceRFTError(f"{dotted}: {key} is not a section")
+        node = child
+    node[keys[-1]] = value
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Parse and validate a scenario file; every problem is one ForceRFTError line."""
+def _get(data: dict, dotted: str):
+    node = data
+    for key in dotted.split("."):
+        if not isinstance(node, dict) or node.get(key) is None:
+            return None
+        node = node[key]
+    return node
+
+
+def parse_override(text: str) -> tuple[str, object]:
+    """``KEY.PATH=VALUE`` of ``--set``; the value is read as YAML (``3``, ``true``, ``a``)."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise ForceRFTError(f"--set {text!r}: expected KEY=VALUE (e.g. "
+                            "station.impedance.max_force=40)")
+    try:
+        return key.strip(), yaml.safe_load(value)
+    except yaml.YAMLError:
+        raise ForceRFTError(f"--set {text!r}: the value is not YAML") from None
+
+
+def load_scenario(path: str | Path, overrides: dict[str, object] | None = None) -> Scenario:
+    """Parse and validate a scenario file, then apply ``overrides`` (dotted key -> value);
+    every problem is one ForceRFTError line."""
     path = Path(path)
     if not path.is_file():
         raise ForceRFTError(f"scenario file not found: {path}")
@@ -70,71 +205,114 @@ def load_scenario(path: str | Path) -> Scenario:
         mark = getattr(error, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
         raise ForceRFTError(f"{path}: malformed YAML{where}") from None
+    data = {} if data is None else data
     if not isinstance(data, dict):
         raise ForceRFTError(f"{path}: expected a mapping at the top level")
-    _check_keys(str(path), data, {"task", "controller", "seed", "station", "prior",
-                                  "prior_latency", "operator", "actor"})
-    if "task" not in data:
-        raise ForceRFTError(f"{path}: missing required key 'task'")
-    task = data["task"]
-    if task not in TASKS:
-        raise ForceRFTError(
-            f"{path}: unknown task {task!r} (choose from {', '.join(sorted(TASKS))})")
-    controller = data.get("controller", "expert")
-    if controller not in ALL_CONTROLLERS:
-        raise ForceRFTError(f"{path}: unknown controller {controller!r} "
-                            f"(choose from {', '.join(ALL_CONTROLLERS)})")
-    prior = data.get("prior")
-    if prior is not None:
-        if not isinstance(prior, str):
-            raise ForceRFTError(f"{path}: prior must be a checkpoint directory path")
-        if controller not in PRIOR_CONTROLLERS:
-            raise ForceRFTError(f"{path}: prior is only used by the "
-                                f"{' and '.join(PRIOR_CONTROLLERS)} controllers")
-        # Relative to the scenario file, so a scenario travels with its checkpoint.
-        prior = str((path.parent / prior).resolve()) if not Path(prior).is_absolute() else prior
-    latency = data.get("prior_latency")
-    if latency is not None and (isinstance(latency, bool) or not isinstance(latency, int | float)
-                                or not 0 <= latency <= 1.0):
-        raise ForceRFTError(f"{path}: prior_latency must be a number of seconds in [0, 1]")
-    seed = data.get("seed", 0)
-    if not isinstance(seed, int) or isinstance(seed, bool):
-        raise ForceRFTError(f"{path}: seed must be an integer, got {seed!r}")
-    operator = data.get("operator", "none")
-    if operator not in ("none", "scripted"):
-        raise ForceRFTError(f"{path}: operator must be none or scripted, got {operator!r}")
-    if operator == "scripted" and controller not in PRIOR_CONTROLLERS:
-        raise ForceRFTError(f"{path}: the scripted operator needs a prior controller")
-    actor = data.get("actor")
-    if actor is not None:
-        if not isinstance(actor, str):
-            raise ForceRFTError(f"{path}: actor must be an online checkpoint directory path")
-        if controller != "force_prior":
-            raise ForceRFTError(f"{path}: actor (a residual actor) runs on the force_prior "
-                                "controller only")
-        actor = str((path.parent / actor).resolve()) if not Path(actor).is_absolute() else actor
-    station = data.get("station") or {}
-    if not isinstance(station, dict):
-        raise ForceRFTError(f"{path}: 'station' must be a mapping")
-    _check_keys(f"{path}: station", station, _field_names(StationConfig))
-    impedance = station.get("impedance") or {}
-    if not isinstance(impedance, dict):
-        raise ForceRFTError(f"{path}: 'station.impedance' must be a mapping")
-    _check_keys(f"{path}: station.impedance", impedance, _field_names(ImpedanceParams))
+    # Paths in the file are the file's; on the command line, the working directory's.
+    for key in PATH_KEYS:
+        value = _get(data, key)
+        if isinstance(value, str) and not Path(value).is_absolute():
+            _set(data, key, str((path.parent / value).resolve()))
+    for key, value in (overrides or {}).items():
+        if key in PATH_KEYS and isinstance(value, str):
+            value = str(Path(value).resolve())
+        try:
+            _set(data, key, value)
+        except ForceRFTError as error:
+            raise ForceRFTError(f"{path}: {error}") from None
     try:
-        config = StationConfig.from_dict(station)
-    except (TypeError, ValueError) as error:
-        raise ForceRFTError(f"{path}: station: {error}") from None
-    _check_types(f"{path}: station", config)
-    _check_types(f"{path}: station.impedance", config.impedance)
-    if not (0 < config.time_step <= 0.005):
-        raise ForceRFTError(f"{path}: station.time_step must be in (0, 0.005] s")
-    if config.contact_approximation not in (None, "sap", "lagged", "similar"):
+        scenario = _typed(Scenario, data, Scenario(name=path.stem), "")
+        validate(scenario)
+    except ForceRFTError as error:
+        raise ForceRFTError(f"{path}: {error}") from None
+    return scenario
+
+
+def default_scenario(task: str, operator: bool = False) -> Path:
+    """The shipped scenario of ``task`` (``--task`` shorthand): diagrams/<task>.yaml, or
+    diagrams/<task>_operator.yaml with the scripted operator (the online runs')."""
+    from forcerft_drake.tasks import TASKS
+
+    if task not in TASKS:
+        raise ForceRFTError(f"unknown task {task!r} (choose from {', '.join(sorted(TASKS))})")
+    return DIAGRAMS / f"{task}{'_operator' if operator else ''}.yaml"
+
+
+# -- validation -----------------------------------------------------------------------------
+def _one_of(key: str, value, choices) -> None:
+    if value not in choices:
+        raise ForceRFTError(f"{key}: {value!r} is not one of {', '.join(choices)}")
+
+
+def _positive(key: str, value, minimum=0.0, strict=True) -> None:
+    if value < minimum or (strict and value == minimum):
+        relation = ">" if strict else ">="
+        raise ForceRFTError(f"{key}: must be {relation} {minimum}, got {value!r}")
+
+
+def validate(s: Scenario) -> None:
+    """The checks beyond types: choices, ranges and what goes together."""
+    from forcerft_drake.tasks import TASKS
+
+    if not s.task:
+        raise ForceRFTError("task: required (one of " + ", ".join(sorted(TASKS)) + ")")
+    _one_of("task", s.task, sorted(TASKS))
+    _one_of("controller", s.controller, ALL_CONTROLLERS)
+    station = s.station
+    _one_of("station.kind", station.kind, STATION_KINDS)
+    if not 0 < station.time_step <= 0.005:
+        raise ForceRFTError(f"station.time_step: must be in (0, 0.005] s, got "
+                            f"{station.time_step}")
+    if station.contact_approximation not in (None, "sap", "lagged", "similar"):
         # The coupled, PD-driven fingers need one of the SAP-based approximations.
-        raise ForceRFTError(f"{path}: station.contact_approximation must be sap, lagged or "
-                            f"similar, got {config.contact_approximation!r}")
-    if config.camera_width < 8 or config.camera_height < 8:
-        raise ForceRFTError(f"{path}: camera size must be at least 8x8")
-    return Scenario(name=path.stem, task=task, controller=controller, seed=seed,
-                    station=config, prior=prior, prior_latency=latency, operator=operator,
-                    actor=actor)
+        raise ForceRFTError("station.contact_approximation: must be sap, lagged or similar, "
+                            f"got {station.contact_approximation!r}")
+    for key in ("camera_width", "camera_height"):
+        if getattr(station, key) < 8:
+            raise ForceRFTError(f"station.{key}: must be at least 8 px")
+    impedance = station.impedance
+    for key in ("translational_stiffness", "rotational_stiffness", "damping_ratio",
+                "max_translation_error", "max_rotation_error", "max_force", "max_torque",
+                "stop_check_period", "dynamics_period"):
+        _positive(f"station.impedance.{key}", getattr(impedance, key))
+    _box("station.impedance.workspace", impedance.workspace_lower, impedance.workspace_upper)
+    if not 0 <= s.prior.latency <= 1.0:
+        raise ForceRFTError(f"prior.latency: must be in [0, 1] s, got {s.prior.latency}")
+    if s.prior.checkpoint is not None and s.controller not in PRIOR_CONTROLLERS:
+        raise ForceRFTError(f"prior.checkpoint: only the {' and '.join(PRIOR_CONTROLLERS)} "
+                            f"controllers use a prior, not {s.controller}")
+    if s.actor.checkpoint is not None and s.controller != "force_prior":
+        raise ForceRFTError("actor.checkpoint: the residual actor runs on the force_prior "
+                            f"controller only, not {s.controller}")
+    operator = s.operator
+    _one_of("operator.kind", operator.kind, OPERATORS)
+    if operator.kind != "none" and s.controller not in PRIOR_CONTROLLERS:
+        raise ForceRFTError(f"operator.kind: the {operator.kind} operator takes over from a "
+                            f"prior controller, not {s.controller}")
+    for key in ("max_speed", "max_angular_speed"):
+        _positive(f"operator.{key}", getattr(operator, key))
+    if not 0 <= operator.deadzone < 1:
+        raise ForceRFTError(f"operator.deadzone: must be in [0, 1), got {operator.deadzone}")
+    limits = s.limits
+    _box("limits.workspace", limits.workspace_lower, limits.workspace_upper)
+    for key in ("cone_angle", "max_translation_step", "max_rotation_step",
+                "reject_translation", "reject_rotation"):
+        _positive(f"limits.{key}", getattr(limits, key))
+    _positive("limits.gripper_saturation", limits.gripper_saturation, strict=False)
+    if not limits.gripper_min < limits.gripper_max:
+        raise ForceRFTError("limits.gripper_min: must be below limits.gripper_max")
+    online = s.online
+    _one_of("online.variant", online.variant, VARIANTS)
+    _positive("online.budget_minutes", online.budget_minutes)
+    for key in ("imitation_updates", "checkpoint_every", "checkpoint_every_episodes"):
+        _positive(f"online.{key}", getattr(online, key), strict=key != "imitation_updates")
+    _positive("evaluation.episodes", s.evaluation.episodes)
+    _positive("evaluation.jobs", s.evaluation.jobs)
+
+
+def _box(key: str, lower, upper) -> None:
+    for name, corner in (("lower", lower), ("upper", upper)):
+        if len(corner) != 3:
+            raise ForceRFTError(f"{key}_{name}: must be 3 numbers, got {corner!r}")
+    if not all(lo < hi for lo, hi in zip(lower, upper, strict=True)):
+        raise ForceRFTError(f"{key}_lower: must be below {key}_upper on every axis")

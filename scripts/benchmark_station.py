@@ -17,8 +17,14 @@ import pstats
 import statistics
 
 from forcerft_drake.episode import run_episode
-from forcerft_drake.stations.sim_station import StationConfig
+from forcerft_drake.scenario import Scenario
 from forcerft_drake.tasks import TASKS, make_task
+
+
+def expert(task) -> Scenario:
+    """The scripted expert on the default station."""
+    return Scenario(task=task.name, controller="expert")
+
 
 CALLBACKS = ("impedance.py", "_update"), ("base.py", "_tick"), ("whiteboard.py", "_update")
 
@@ -30,7 +36,7 @@ def python_share(task, seed) -> float:
     inflates Python time, so this is an upper bound."""
     profile = cProfile.Profile()
     profile.enable()
-    run_episode(task, seed, "expert", StationConfig())
+    run_episode(expert(task), seed, task=task)
     profile.disable()
     stats = pstats.Stats(profile)
     total = own = 0.0
@@ -53,7 +59,7 @@ def main() -> None:
         factors = []
         for seed in args.seeds:
             for _ in range(args.repeats):
-                result, _ = run_episode(task, seed, "expert", StationConfig())
+                result, _ = run_episode(expert(task), seed, task=task)
                 factors.append(result.real_time_factor)
         report[name] = {"median_real_time_factor": statistics.median(factors),
                         "min": min(factors), "max": max(factors), "runs": len(factors),

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import json
 import platform
 import sys
@@ -211,7 +212,7 @@ def final_offset(task_name: str, state: dict) -> float:
     return float(np.hypot(*state[key]))
 
 
-def run_one(task, init, controller_kind: str, config, full: bool) -> dict:
+def run_one(task, init, controller_kind: str, scenario, full: bool) -> dict:
     """One episode, as ``run_episode`` runs it, on a given initial state (plus the settled
     early stop unless ``full``)."""
     from pydrake.systems.analysis import Simulator
@@ -223,7 +224,9 @@ def run_one(task, init, controller_kind: str, config, full: bool) -> dict:
     )
 
     build_start = time.perf_counter()
-    diagram, station, controller = build_episode(task, init, controller_kind, config)
+    bundle = build_episode(dataclasses.replace(scenario, controller=controller_kind),
+                           init.seed, task=task, init=init)
+    diagram, station, controller = bundle.diagram, bundle.station, bundle.controller
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     station.set_initial_state(context)
@@ -423,7 +426,7 @@ def main() -> None:
 
     radii = parse_radii(args.radii)
     seeds = parse_seeds(args.seeds)
-    config = load_scenario(ROOT / "diagrams" / f"{args.task}.yaml").station
+    scenario = load_scenario(ROOT / "diagrams" / f"{args.task}.yaml")
     task = make_task(args.task)
     table_path = args.table or (args.out.with_suffix(".txt") if args.out else None)
     meta = {"task": args.task, "controller": args.controller, "radii_mm": radii,
@@ -452,7 +455,7 @@ def main() -> None:
     bar = tqdm(work, unit="episode")
     for r_mm, seed, init in bar:
         bar.set_postfix_str(f"r={radius_label(r_mm)} mm seed={seed}")
-        result = run_one(task, init, args.controller, config, args.full)
+        result = run_one(task, init, args.controller, scenario, args.full)
         truth = true_opening(args.task, init)
         fixture = init.params["perceived"]["fixture"]
         result.update({

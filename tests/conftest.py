@@ -17,6 +17,8 @@ def plug_demos(tmp_path_factory):
     from forcerft_drake.demos import collect_demos
 
     out = tmp_path_factory.mktemp("demos") / "plug"
-    summary = collect_demos("plug_insertion", 1, out, first_seed=0)
+    from forcerft_drake.scenario import Scenario
+
+    summary = collect_demos(Scenario(task="plug_insertion"), 1, out, first_seed=0)
     assert summary.seeds_kept == [0] and summary.attempts == 1
     return out

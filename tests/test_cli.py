@@ -23,24 +23,31 @@ def error_line(capsys, argv) -> str:
 
 @pytest.mark.parametrize("content, message", [
     ("task: [plug\n", "malformed YAML at line"),
-    ("task: plug_in_hole\n", "unknown task 'plug_in_hole'"),
-    ("task: plug_insertion\ncontroler: expert\n", "unknown key(s) controler"),
-    ("task: plug_insertion\nstation:\n  impedance:\n    stifness: 3\n", "stifness"),
-    ("task: plug_insertion\nstation:\n  time_step: 0.05\n", "time_step"),
+    ("task: plug_in_hole\n", "task: 'plug_in_hole' is not one of"),
+    ("task: plug_insertion\ncontroler: expert\n", "controler: unknown key"),
+    ("task: plug_insertion\nstation:\n  impedance:\n    stifness: 3\n",
+     "station.impedance.stifness: unknown key"),
+    ("task: plug_insertion\nstation:\n  time_step: 0.05\n", "station.time_step: must be"),
     ("task: plug_insertion\nstation:\n  contact_approximation: tamsi\n", "sap, lagged or"),
-    ("task: plug_insertion\nstation:\n  camera_width: wide\n", "camera_width must be int"),
-    ("task: plug_insertion\nstation:\n  impedance:\n    max_force: [1]\n", "max_force"),
+    ("task: plug_insertion\nstation:\n  camera_width: wide\n",
+     "station.camera_width: expected an integer, got 'wide'"),
+    ("task: plug_insertion\nstation:\n  impedance:\n    max_force: [1]\n",
+     "station.impedance.max_force: expected a number"),
     ("task: plug_insertion\nstation:\n  impedance:\n    workspace_lower: [0, 1]\n",
-     "workspace_lower must be 3 numbers"),
+     "station.impedance.workspace_lower: must be 3 numbers"),
+    ("task: plug_insertion\nstation:\n  kind: moon\n", "station.kind: 'moon' is not one of"),
     ("- just\n- a list\n", "expected a mapping"),
-    ("controller: expert\n", "missing required key 'task'"),
-    ("task: plug_insertion\noperator: human\n", "operator must be none or scripted"),
-    ("task: plug_insertion\ncontroller: expert\noperator: scripted\n",
-     "needs a prior controller"),
-    ("task: plug_insertion\ncontroller: force_prior\nactor: [1]\n",
-     "actor must be an online checkpoint directory path"),
-    ("task: plug_insertion\ncontroller: smolvla_sft\nactor: runs/x\n",
+    ("controller: expert\n", "task: required"),
+    ("task: plug_insertion\noperator:\n  kind: human\n", "operator.kind: 'human' is not"),
+    ("task: plug_insertion\noperator: scripted\n", "operator: expected a mapping"),
+    ("task: plug_insertion\ncontroller: expert\noperator:\n  kind: scripted\n",
+     "takes over from a prior controller"),
+    ("task: plug_insertion\ncontroller: force_prior\nactor:\n  checkpoint: [1]\n",
+     "actor.checkpoint: expected a string or null"),
+    ("task: plug_insertion\ncontroller: smolvla_sft\nactor:\n  checkpoint: runs/x\n",
      "force_prior controller only"),
+    ("task: plug_insertion\nlimits:\n  cone_angle: -1\n", "limits.cone_angle: must be > 0"),
+    ("task: plug_insertion\nprior_latency: 0.05\n", "prior_latency: unknown key"),
 ])
 def test_bad_scenarios_are_one_line_errors(tmp_path, capsys, content, message):
     scenario = tmp_path / "bad.yaml"
@@ -52,6 +59,30 @@ def test_bad_scenarios_are_one_line_errors(tmp_path, capsys, content, message):
 
 def test_missing_scenario_file(tmp_path, capsys):
     assert "not found" in error_line(capsys, ["draw", str(tmp_path / "none.yaml")])
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--set", "station.impedance.max_force=abc"],
+     "station.impedance.max_force: expected a number, got 'abc'"),
+    (["--set", "station.bogus=1"], "station.bogus: unknown key"),
+    (["--set", "nothing"], "expected KEY=VALUE"),
+    (["--set", "seed.x=1"], "seed.x: seed is not a section"),
+    (["--controller", "expert", "--operator", "scripted"], "takes over from a prior"),
+])
+def test_bad_overrides_are_one_line_errors(tmp_path, capsys, argv, message):
+    out = tmp_path / "out"
+    assert message in error_line(capsys, ["run", PLUG, "--out", str(out), *argv])
+    assert not out.exists()
+
+
+def test_an_absent_spacemouse_is_one_line(tmp_path, capsys):
+    """R11's human operator on a machine without the device (or without pyspacemouse)."""
+    out = tmp_path / "out"
+    err = error_line(capsys, ["run", PLUG, "--operator", "spacemouse", "--out", str(out)])
+    assert "SpaceMouse" in err or "pyspacemouse" in err
+    assert not out.exists()
+    err = error_line(capsys, ["run", PLUG, "--operator", "keyboard", "--out", str(out)])
+    assert "terminal" in err and not out.exists()
 
 
 def test_unwritable_output_directory(tmp_path, capsys):
@@ -75,7 +106,8 @@ def test_existing_output_is_never_overwritten(tmp_path, capsys):
 
 
 def test_help_everywhere():
-    for argv in (["--help"], ["run", "--help"], ["draw", "--help"], ["evaluate", "--help"]):
+    for argv in (["--help"], ["run", "--help"], ["draw", "--help"], ["evaluate", "--help"],
+                 ["online", "--help"], ["collect-demos", "--help"]):
         done = subprocess.run([sys.executable, "-m", "forcerft_drake.cli", *argv],
                               capture_output=True, text=True)
         assert done.returncode == 0 and "usage: forcerft" in done.stdout
@@ -92,8 +124,11 @@ def test_draw_renders_svg_and_png(tmp_path):
 def test_run_writes_summary_replay_and_diagram(tmp_path):
     out = tmp_path / "episode"
     assert main(["run", PLUG, "--controller", "expert", "--seed", "1", "--out", str(out),
-                 "--quiet"]) == 0
+                 "--quiet", "--set", "station.impedance.max_force=55"]) == 0
     summary = json.loads((out / "summary.json").read_text())
+    settings = summary["scenario_settings"]  # the scenario as loaded, overrides applied
+    assert settings["station"]["impedance"]["max_force"] == 55.0
+    assert settings["controller"] == "expert" and settings["seed"] == 1
     assert summary["success"] is True and summary["protective_stop"] is False
     assert 0 < summary["duration"] < 60
     assert summary["final_task_state"]["plug_bottom_height"] < 0.002

@@ -24,7 +24,8 @@ def untrained(tmp_path_factory):
 
 def _scenario(tmp_path, prior, controller="force_prior"):
     path = tmp_path / "scenario.yaml"
-    path.write_text(f"task: plug_insertion\ncontroller: {controller}\nprior: {prior}\n")
+    path.write_text(f"task: plug_insertion\ncontroller: {controller}\nprior:\n"
+                    f"  checkpoint: {prior}\n")
     return str(path)
 
 
@@ -84,10 +85,22 @@ def test_train_prior_never_overwrites(untrained, plug_demos, capsys):
 
 
 def test_controller_choices_are_the_scenario_controllers():
-    from forcerft_drake.cli import CONTROLLER_CHOICES
-    from forcerft_drake.scenario import ALL_CONTROLLERS
+    """The literals that keep --help and scenario loading light agree with their sources."""
+    import dataclasses
 
-    assert CONTROLLER_CHOICES == list(ALL_CONTROLLERS)
+    from forcerft_drake import controller, scenario
+    from forcerft_drake.cli import CONTROLLER_CHOICES
+    from forcerft_drake.online import OnlineConfig
+    from forcerft_drake.rl.checkpoints import VARIANTS
+    from forcerft_drake.tasks import CONTROLLERS
+
+    assert CONTROLLER_CHOICES == list(scenario.ALL_CONTROLLERS)
+    assert scenario.PRIOR_CONTROLLERS == controller.PRIOR_CONTROLLERS
+    assert scenario.SCRIPTED_CONTROLLERS == tuple(CONTROLLERS)
+    assert scenario.VARIANTS == tuple(VARIANTS)
+    assert scenario.PriorSection().latency == controller.DEFAULT_LATENCY
+    online = {f.name: f.default for f in dataclasses.fields(OnlineConfig) if f.name != "task"}
+    assert online == dataclasses.asdict(scenario.OnlineSection())
 
 
 def test_bad_actor_checkpoint(untrained, tmp_path, capsys):

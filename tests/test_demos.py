@@ -17,6 +17,7 @@ from forcerft_drake.prior.demo_data import (
     PriorStats,
     open_demos,
 )
+from forcerft_drake.scenario import Scenario
 from forcerft_drake.systems.chunk_schedule import HORIZON
 
 
@@ -122,5 +123,5 @@ def test_damaged_datasets_are_refused(demo_dir, tmp_path):
 def test_collect_refuses_a_non_empty_directory(tmp_path):
     (tmp_path / "keep.txt").write_text("mine")
     with pytest.raises(ForceRFTError, match="not empty"):
-        collect_demos("plug_insertion", 1, tmp_path)
+        collect_demos(Scenario(task="plug_insertion"), 1, tmp_path)
     assert (tmp_path / "keep.txt").read_text() == "mine"

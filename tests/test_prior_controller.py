@@ -91,16 +91,19 @@ def _save_untrained(path, use_force):
 
 
 def test_wrong_checkpoints_are_refused(tmp_path):
-    task = make_task("plug_insertion")
-    init = task.sample_initial_state(0)
+    from forcerft_drake.scenario import PriorSection, Scenario
+
+    def scenario(task, controller, checkpoint):
+        return Scenario(task=task, controller=controller,
+                        prior=PriorSection(checkpoint=str(checkpoint)))
+
     sft = _save_untrained(tmp_path / "sft", use_force=False)
     with pytest.raises(ForceRFTError, match="smolvla checkpoint, not a force_prior"):
-        build_episode(task, init, "force_prior", prior_path=sft)
+        build_episode(scenario("plug_insertion", "force_prior", sft), 0)
     with pytest.raises(ForceRFTError, match="prior checkpoint not found"):
-        build_episode(task, init, "smolvla_sft", prior_path=tmp_path / "missing")
+        build_episode(scenario("plug_insertion", "smolvla_sft", tmp_path / "missing"), 0)
     with pytest.raises(ForceRFTError, match="trained on plug_insertion, not ring_on_peg"):
-        ring = make_task("ring_on_peg")
-        build_episode(ring, ring.sample_initial_state(0), "smolvla_sft", prior_path=sft)
+        build_episode(scenario("ring_on_peg", "smolvla_sft", sft), 0)
 
 
 def test_actor_executes_exactly_the_decision_the_scheduler_stored():
@@ -115,8 +118,9 @@ def test_actor_executes_exactly_the_decision_the_scheduler_stored():
         simulator.AdvanceTo(0.1 * k + 0.05)
         root = simulator.get_context()
         stored = scheduler.GetMyContextFromRoot(root).get_abstract_state(0).get_value()
-        record = split_decision(controller.actor.GetOutputPort("decision").Eval(
-            controller.actor.GetMyContextFromRoot(root)))
+        actor = controller.GetSubsystemByName("residual_actor")
+        record = split_decision(actor.GetOutputPort("decision").Eval(
+            actor.GetMyContextFromRoot(root)))
         selection = stored["selection"]
         if selection is None:
             continue

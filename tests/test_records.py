@@ -17,7 +17,7 @@ def _record(path, seconds=1.0):
     simulator, _, controller, prior, recorder, _ = closed_loop(2001, [0.0, 0.0, 0.03],
                                                                record=path)
     decisions = []
-    actor = controller.actor
+    actor = controller.GetSubsystemByName("residual_actor")
     for k in range(int(round(seconds / 0.1))):
         simulator.AdvanceTo(0.1 * k + 0.06)  # just after the recorder's publish
         decisions.append(split_decision(actor.GetOutputPort("decision").Eval(

@@ -35,6 +35,11 @@ class SpaceMouse:
             raise ForceRFTError("no SpaceMouse found (pyspacemouse.open() failed)")
         self._device = pyspacemouse
 
+    def close(self) -> None:
+        close = getattr(self._device, "close", None)
+        if close is not None:
+            close()
+
     def __call__(self) -> Report:
         state = self._device.read()
         axes = np.array([state.x, state.y, state.z, state.roll, state.pitch, state.yaw])
