@@ -245,7 +245,7 @@ def cmd_online(args) -> int:
     config = OnlineConfig(task=scenario.task, **dataclasses.asdict(scenario.online))
     out = Path(args.out)
     run = OnlineRun(config, out, PriorStats.load(checkpoint), simulated_runner(scenario),
-                    resume=args.resume)
+                    resume=args.resume, limits=scenario.limits)
     total = config.budget_minutes * 60
     with tqdm(total=total, initial=total - run.budget_left(), unit="sim s",
               disable=args.quiet,

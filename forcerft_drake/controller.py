@@ -122,6 +122,7 @@ class ForceRFTController(Diagram):
         builder.ExportOutput(actor.GetOutputPort("residual"), "residual")
         builder.ExportOutput(actor.GetOutputPort("decision"), "decision")
         builder.ExportOutput(safety.GetOutputPort("status"), "filter_status")
+        builder.ExportOutput(safety.GetOutputPort("reference"), "filter_reference")
         builder.ExportOutput(scheduler.GetOutputPort("selection"), "selection")
         builder.ExportOutput(filtered, "filtered_wrench")
         builder.BuildInto(self)

@@ -201,7 +201,8 @@ def add_recorder(builder, station, controller, path, metadata: dict, config: Sta
         path, metadata, image_size=(config.camera_width, config.camera_height)))
     for source, sink in (("decision", "decision"), ("tcp_target", "accepted_tcp_target"),
                          ("gripper_target", "accepted_gripper_target"),
-                         ("filter_status", "filter_status"), ("arbiter", "arbiter"),
+                         ("filter_status", "filter_status"),
+                         ("filter_reference", "previous_accepted"), ("arbiter", "arbiter"),
                          ("operator_target", "operator_target"),
                          ("operator_decision", "operator_decision"),
                          ("human_base", "human_base")):

@@ -37,6 +37,7 @@ from forcerft_drake.rl.checkpoints import (
 )
 from forcerft_drake.rl.learner import BATCH_ACTOR_Q, BATCH_HUMAN, BATCH_TD, Batch, Learner
 from forcerft_drake.rl.replay import Replay, build_replay
+from forcerft_drake.systems.safety_filter import SafetyLimits
 
 RECORDS, METRICS = "records", "metrics.jsonl"
 
@@ -62,7 +63,7 @@ class OnlineRun:
     runs one episode and finishes its record (simulation: ``simulated_runner``)."""
 
     def __init__(self, config: OnlineConfig, out: Path, stats, episode_runner,
-                 resume: bool = False):
+                 resume: bool = False, limits: SafetyLimits | None = None):
         if config.variant not in VARIANTS:
             raise ForceRFTError(f"unknown variant {config.variant!r} "
                                 f"(choose from {', '.join(VARIANTS)})")
@@ -72,8 +73,11 @@ class OnlineRun:
         self.runner = episode_runner
         self.variant = VARIANTS[config.variant]
         self.c_res = residual_bound(stats.action.std)
+        # The SafetyFilter's limits the episodes run with: R22 and R25 re-check with them, and
+        # records made with others are not admitted (replay.validate).
+        self.limits = limits or SafetyLimits()
         self.learner = Learner(self.c_res, stats.action, lambda_q=self.variant["lambda_q"],
-                               seed=config.seed)
+                               limits=self.limits, seed=config.seed)
         self.rng = np.random.default_rng(config.seed)
         self.counters = {"episodes": 0, "sim_seconds": 0.0, "takeovers": 0,
                          "imitation_updates": 0, "critic_updates": 0, "deferred": 0,
@@ -149,7 +153,8 @@ class OnlineRun:
         records, problems = read_episodes(sorted((self.out / RECORDS).glob("*.mcap")))
         for problem in problems:
             print(f"forcerft: skipped {problem}")
-        return build_replay(records, self.stats, self.c_res, self.variant["mask"])
+        return build_replay(records, self.stats, self.c_res, self.variant["mask"],
+                            self.limits)
 
     # -- learning ---------------------------------------------------------------------------
     def _sample(self, size: int) -> Batch:
@@ -167,8 +172,10 @@ class OnlineRun:
         empty = torch.zeros(0, r.z.shape[1])
         if use_value and r.n_td:
             rows = self.rng.integers(0, r.n_td, BATCH_ACTOR_Q)
+            # The proposal at n is checked against the command accepted at n - 1, the
+            # filter's reference at n (R25), not against the one it accepted at n.
             value = (_tensor(np.c_[r.z[rows], r.bg[rows]]), _tensor(r.z[rows]), r.s[rows],
-                     r.b[rows], r.gripper[rows], r.accepted[rows])
+                     r.b[rows], r.gripper[rows], r.previous_accepted[rows])
         else:
             value = (empty, empty, np.zeros((0, 7)), np.zeros((0, 6)), np.zeros(0),
                      np.zeros((0, 7)))
@@ -210,16 +217,20 @@ class OnlineRun:
         return out
 
     # -- checkpoints ------------------------------------------------------------------------
+    def _saved_config(self) -> dict:
+        """What a checkpoint's config.json holds and a resume must match."""
+        return {**asdict(self.config), "limits": asdict(self.limits)}
+
     def checkpoint(self) -> Path:
         name = f"cycle_{self.learner.schedule.cycles_done:07d}_ep_{self.counters['episodes']:05d}"
         target = save_learner_state(self.out / CHECKPOINTS, name, self.learner, {
             "counters": self.counters, "rng": self.rng.bit_generator.state},
-            asdict(self.config))
+            self._saved_config())
         self.counters["cycles_at_last_checkpoint"] = self.learner.schedule.cycles_done
         return target
 
     def _restore(self) -> None:
-        state = load_learner_state(self.out / CHECKPOINTS, self.learner, asdict(self.config))
+        state = load_learner_state(self.out / CHECKPOINTS, self.learner, self._saved_config())
         self.counters = dict(state["counters"])
         self.rng.bit_generator.state = state["rng"]
         # Records of episodes after the checkpoint are not part of its state: set aside.

@@ -5,7 +5,8 @@ Topics (JSON message encoding, so the files open in Foxglove and rerun):
 
 - ``/decision`` (``forcerft.Decision``): one message per decision - selection and feedback
   times, segment id, mode, s, w, dw, b_n, base gripper, the proposed residual (R18), the
-  proposed and the accepted command with the filter outcome and flags, chunk id and slot.
+  proposed and the accepted command with the filter outcome and flags, the command accepted
+  at the previous decision (the filter's continuity reference), chunk id and slot.
 - ``/tcp_pose`` (``foxglove.PoseInFrame``): the measured TCP pose at each decision.
 - ``/camera_ext``, ``/camera_wrist`` (``foxglove.CompressedImage``, JPEG): downsampled frames.
 - ``/segment`` (``forcerft.Segment``): each segment boundary with its cause.
@@ -35,6 +36,9 @@ DECISION_SCHEMA = {
         "residual": {"type": "array", "items": {"type": "number"}},
         "proposed": {"type": "array", "items": {"type": "number"}},
         "accepted": {"type": "array", "items": {"type": "number"}},
+        # The command accepted at n - 1: the continuity reference the filter checked this
+        # decision against (R4), and R25's reference for re-checking proposals at n.
+        "previous_accepted": {"type": "array", "items": {"type": "number"}},
         "filter_outcome": {"type": "integer"}, "filter_flags": {"type": "integer"},
         "chunk_id": {"type": "integer"}, "slot": {"type": "integer"},
     },
@@ -98,6 +102,12 @@ class EpisodeRecord:
     outcome: dict | None = None
     metadata: dict = field(default_factory=dict)
     images: dict[str, int] = field(default_factory=dict)  # topic -> frames
+
+
+def recorded_limits(record: EpisodeRecord) -> dict | None:
+    """The SafetyFilter limits an episode ran with (its metadata), or None if unrecorded."""
+    text = record.metadata.get("episode", {}).get("limits")
+    return None if text is None else json.loads(text)
 
 
 class RecordError(Exception):

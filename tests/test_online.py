@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 import torch
-from test_replay_rules import decision
+from test_replay_rules import LIMITS, decision
 from test_residual_actor import STATS
 
 from forcerft_drake.errors import ForceRFTError
@@ -49,7 +49,7 @@ class SyntheticRunner:
                 for k, c in enumerate(causes)]
         write_record(record_path, decisions, segs, {
             "t": 12.0, "detector_success": success, "operator_success": success,
-            "terminal": causes[-1], "details": {}})
+            "terminal": causes[-1], "details": {}}, metadata={"limits": LIMITS})
         return Result(success, 12.0, 1)
 
 

@@ -5,6 +5,8 @@ lambda_Q = 0 removes only the value term; zero residual-input weights at initial
 batched critic update and actor loss equal a row-by-row reference."""
 
 import copy
+import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -25,9 +27,10 @@ from forcerft_drake.rl.learner import (
 )
 from forcerft_drake.rl.networks import Critic
 from forcerft_drake.rl.replay import build_replay
-from forcerft_drake.systems.safety_filter import REJECTED, filter_commands
+from forcerft_drake.systems.safety_filter import REJECTED, SafetyLimits, filter_commands
 
 C_RES = 0.05
+LIMITS = dataclasses.asdict(SafetyLimits())  # what the recorder writes into the metadata
 
 
 def decision(index, segment, mode="autonomous", outcome=0, t=None, dx=0.0):
@@ -36,7 +39,8 @@ def decision(index, segment, mode="autonomous", outcome=0, t=None, dx=0.0):
             "t_feedback": 0.1 * index if t is None else t, "segment": segment, "mode": mode,
             "s": list(s), "w": [0.1 * index] * 6, "dw": [0.0] * 6, "b": [0.01] * 6,
             "b_g": 0.02, "residual": [0.001] * 6, "proposed": list(s),
-            "accepted": list(s), "filter_outcome": outcome, "filter_flags": 0,
+            "accepted": list(s), "previous_accepted": list(s), "filter_outcome": outcome,
+            "filter_flags": 0,
             "chunk_id": 0, "slot": index}
 
 
@@ -48,7 +52,8 @@ def episode(name, modes, causes, terminal="success", detector=True, rejected=())
                  "cause": cause, "last_decision": -1} for k, cause in enumerate(causes)]
     outcome = {"detector_success": (terminal == "success") if detector else None,
                "operator_success": terminal == "success", "terminal": terminal}
-    return EpisodeRecord(Path(name), decisions, segments, outcome)
+    return EpisodeRecord(Path(name), decisions, segments, outcome,
+                         {"episode": {"limits": json.dumps(LIMITS)}})
 
 
 TAKEOVER_EPISODE = [0] * 5 + [1] * 3 + [2] * 3  # 5 autonomous, 3 human, 3 autonomous
@@ -297,3 +302,55 @@ def test_batched_actor_loss_matches_a_row_by_row_reference():
     learner.actor_update(*args)
     assert all(torch.equal(p, b) for p, b in zip(critics.parameters(), before, strict=True))
     assert all(p.grad is None for p in critics.parameters())
+
+
+def test_r25_value_term_checks_against_the_command_accepted_before_the_decision():
+    """Issue 11's fix: the value term re-checks the actor's proposal at n against the
+    filter's reference at n, the command accepted at n - 1 (recorded per decision), not
+    against the command accepted at n. A hand-built record where only the continuity check
+    fails: the proposal is inside the box and the cone and equals what was accepted at n,
+    but it is 5 cm (> max_translation_step) from what was accepted before it."""
+    learner = Learner(C_RES, STATS.action, seed=1)
+    torch.nn.init.constant_(learner.critics[0].body[-1].bias, 3.0)
+    record = episode("r25", [0] * 3, ["success"])
+    replay = build_replay([record], STATS, C_RES)
+    z = torch.as_tensor(replay.z[1:2], dtype=torch.float32)
+    with torch.no_grad():
+        proposal = learner.actor(z).double().numpy()
+    command = compose_proposal(replay.b[1:2], proposal, replay.s[1:2], replay.gripper[1:2],
+                               STATS.action)[0]
+    far = command.copy()
+    far[0] -= 0.05
+    record.decisions[1]["accepted"] = list(command)
+    record.decisions[1]["previous_accepted"] = list(far)
+    replay = build_replay([record], STATS, C_RES)
+    assert np.allclose(replay.accepted[1], command)
+    assert np.allclose(replay.previous_accepted[1], far)
+
+    def value_terms(reference):
+        xi = torch.as_tensor(np.c_[replay.z[1:2], replay.bg[1:2]], dtype=torch.float32)
+        empty = torch.zeros(0, z.shape[1])
+        _, terms = learner.actor_loss(xi, z, replay.s[1:2], replay.b[1:2],
+                                      replay.gripper[1:2], reference, empty,
+                                      torch.zeros(0, 6), empty)
+        return terms
+
+    assert "L_V" in value_terms(replay.accepted[1:2])  # the old, nearly vacuous reference
+    assert "L_V" not in value_terms(replay.previous_accepted[1:2])  # continuity fails
+
+
+def test_records_are_checked_with_the_limits_they_ran_with():
+    """R22/R25 re-apply the run's limits, so a record made with other limits, or without
+    any recorded, is not admitted."""
+    other = dict(LIMITS, max_translation_step=0.01)
+    changed = episode("other", [0] * 3, ["success"])
+    changed.metadata["episode"]["limits"] = json.dumps(other)
+    unrecorded = episode("none", [0] * 3, ["success"])
+    unrecorded.metadata = {}
+    replay = build_replay([changed, unrecorded, episode("ok", [0] * 3, ["success"])],
+                          STATS, C_RES)
+    assert replay.episodes == ["ok"]
+    assert replay.rejected == {"other": "recorded with other SafetyFilter limits than this "
+                                        "run's", "none": "no recorded SafetyFilter limits"}
+    assert build_replay([changed], STATS, C_RES,
+                        limits=SafetyLimits(**other)).episodes == ["other"]

@@ -8,7 +8,10 @@ transitions are TD-eligible, their beta and reward, N_TD, and the human correcti
 - every numeric field of every decision is finite, and segment ids never decrease;
 - a decision's mode matches its segment: segments alternate autonomous / human, starting
   autonomous;
-- every *executed* decision has a finite accepted command inside the filter's limits.
+- every *executed* decision has a finite accepted command inside the filter's limits;
+- the record ran with this run's SafetyFilter limits (its metadata), which R22 and R25
+  re-apply, and every decision holds the command accepted before it (the filter's
+  continuity reference at that decision).
 
 **Agreement:** the frozen reward detector's outcome equals the operator's annotation. An
 episode without a detector outcome is not admitted to R_pol.
@@ -29,11 +32,13 @@ That link counts as verified only if no record index is missing in between.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from forcerft_drake.actions import POSE, to_model
+from forcerft_drake.records import recorded_limits
 from forcerft_drake.residual_features import ACTOR_INPUT_DIM, actor_input, wrench_increment
 from forcerft_drake.systems.safety_filter import (
     DEFAULT_LIMITS,
@@ -43,7 +48,7 @@ from forcerft_drake.systems.safety_filter import (
 )
 
 BOUNDARY_CAUSES = {"takeover", "success", "timeout", "protective_stop", "reset"}
-NUMERIC = ("s", "w", "dw", "b", "residual", "proposed", "accepted")
+NUMERIC = ("s", "w", "dw", "b", "residual", "proposed", "accepted", "previous_accepted")
 
 
 @dataclass
@@ -61,6 +66,7 @@ class Replay:
     next_b: np.ndarray  # (N, 6)
     next_gripper: np.ndarray  # (N,) successor base gripper command (m)
     accepted: np.ndarray  # (N, 7) command accepted at n: the continuity reference at n + 1
+    previous_accepted: np.ndarray  # (N, 7) accepted at n - 1: the reference at n (R25)
     s: np.ndarray  # (N, 7) decision states, b (N, 6) and base gripper (N,) of decision n:
     b: np.ndarray  # what the actor's current proposal is composed with for the checks of
     gripper: np.ndarray  # the value term (R25)
@@ -75,10 +81,18 @@ class Replay:
 
 
 def validate(record, limits: SafetyLimits = DEFAULT_LIMITS) -> str | None:
-    """The reason an episode fails record/execution validation, or None."""
+    """The reason an episode fails record/execution validation, or None. ``limits`` are
+    the run's: the R22/R25 checks use them, so a record must have run with them."""
     decisions = record.decisions
     if record.outcome is None or not record.segments:
         return "no outcome or final segment"
+    recorded = recorded_limits(record)
+    if recorded is None:
+        return "no recorded SafetyFilter limits"
+    if recorded != dataclasses.asdict(limits):
+        return "recorded with other SafetyFilter limits than this run's"
+    if any("previous_accepted" not in d for d in decisions):
+        return "a decision lacks the command accepted before it"
     if [d["index"] for d in decisions] != list(range(len(decisions))):
         return "decision indices have gaps"
     times = [d["t_selection"] for d in decisions]
@@ -129,6 +143,7 @@ def autonomous_transitions(record, stats, mask: str = "full") -> list[dict]:
                     "bg": normalized_gripper(stats, d["b_g"]),
                     "delta": np.asarray(d["residual"], float),
                     "accepted": np.asarray(d["accepted"], float),
+                    "previous_accepted": np.asarray(d["previous_accepted"], float),
                     "s": np.asarray(d["s"], float), "b": np.asarray(d["b"], float),
                     "gripper": float(d["b_g"])}
             if k + 1 < len(executed):
@@ -205,7 +220,9 @@ def build_replay(records, stats, c_res: float, mask: str = "full",
         next_bg=stack(transitions, "next_bg", 0), next_s=stack(transitions, "next_s", 7),
         next_b=stack(transitions, "next_b", 6),
         next_gripper=stack(transitions, "next_gripper", 0),
-        accepted=stack(transitions, "accepted", 7), s=stack(transitions, "s", 7),
+        accepted=stack(transitions, "accepted", 7),
+        previous_accepted=stack(transitions, "previous_accepted", 7),
+        s=stack(transitions, "s", 7),
         b=stack(transitions, "b", 6), gripper=stack(transitions, "gripper", 0),
         human_z=stack(humans, "z", ACTOR_INPUT_DIM),
         human_target=stack(humans, "target", 6), episodes=admitted, rejected=rejected)

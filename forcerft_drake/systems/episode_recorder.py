@@ -42,7 +42,8 @@ def _floats(values) -> list[float]:
 
 class EpisodeRecorder(LeafSystem):
     """Inputs ``decision`` (ResidualActor), ``accepted_tcp_target`` (6),
-    ``accepted_gripper_target`` (1), ``filter_status`` (2), ``arbiter`` (2: mode 0
+    ``accepted_gripper_target`` (1), ``filter_status`` (2), ``previous_accepted`` (7: the
+    SafetyFilter's reference, the command accepted at n - 1), ``arbiter`` (2: mode 0
     autonomous / 1 human, segment id) and the two cameras."""
 
     def __init__(self, path: str | Path, metadata: dict | None = None, period: float = 0.1,
@@ -78,6 +79,7 @@ class EpisodeRecorder(LeafSystem):
         self._accepted = self.DeclareVectorInputPort("accepted_tcp_target", 6)
         self._accepted_gripper = self.DeclareVectorInputPort("accepted_gripper_target", 1)
         self._status = self.DeclareVectorInputPort("filter_status", 2)
+        self._previous = self.DeclareVectorInputPort("previous_accepted", 7)
         self._arbiter = self.DeclareVectorInputPort("arbiter", 2)
         self._op_target = self.DeclareVectorInputPort("operator_target", 7)
         self._op_decision = self.DeclareVectorInputPort("operator_decision",
@@ -113,7 +115,9 @@ class EpisodeRecorder(LeafSystem):
         status = self._status.Eval(context)
         accepted = np.r_[self._accepted.Eval(context), self._accepted_gripper.Eval(context)]
         common = {"index": self._written, "segment": segment, "mode": MODES[mode],
-                  "accepted": _floats(accepted), "filter_outcome": int(status[0]),
+                  "accepted": _floats(accepted),
+                  "previous_accepted": _floats(self._previous.Eval(context)),
+                  "filter_outcome": int(status[0]),
                   "filter_flags": int(status[1])}
         if mode == 0 and new_actor:
             t_n = float(d["t"][0])

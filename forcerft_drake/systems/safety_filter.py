@@ -244,8 +244,10 @@ def is_safe(command, previous, limits: SafetyLimits = DEFAULT_LIMITS, tol=1e-9) 
 class SafetyFilter(LeafSystem):
     """Inputs ``proposed_tcp_target`` (6) and ``proposed_gripper_target`` (1); outputs
     ``tcp_target`` (6) and ``gripper_target`` (1), the accepted command, ``status`` (2:
-    outcome, flags) and ``accepted`` (1). ``initial_command`` (7) is the command accepted
-    before the first decision (the station's hold pose)."""
+    outcome, flags), ``accepted`` (1) and ``reference`` (7), the command accepted at the
+    previous decision that this one is checked against (recorded with each decision so that
+    R25 re-checks a proposal against the same reference). ``initial_command`` (7) is the
+    command accepted before the first decision (the station's hold pose)."""
 
     def __init__(self, initial_command, limits: SafetyLimits = DEFAULT_LIMITS,
                  period: float = 0.1):
@@ -272,6 +274,7 @@ class SafetyFilter(LeafSystem):
         # for the chunk budget (R4, R10).
         self.DeclareVectorOutputPort("accepted", 1, lambda c, o: o.SetFromVector(
             [float(self._result.Eval(c)[1] != REJECTED)]), depends)
+        self.DeclareStateOutputPort("reference", self._previous)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._store)
 
     def _filter(self, context):
