@@ -48,7 +48,7 @@ for task in $tasks; do
         ${SFT_FLAGS:-} $resume
     fi
     mkdir -p "models/priors/$task/$kind"
-    cp "$ckpt/config.json" "$ckpt/model.safetensors" "$ckpt/forcerft_prior.json" \
+    cp "$ckpt/config.json" "$ckpt/model.safetensors" "$ckpt/forcerft_prior.json" "$ckpt"/policy_* \
        "models/priors/$task/$kind/"
   done
 done

@@ -13,6 +13,10 @@ from dataclasses import dataclass
 from lerobot.configs import FeatureType, PreTrainedConfig
 from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
 
+# Registers the prior's processor steps with lerobot: a checkpoint's saved pipeline names them,
+# so whoever can load a force_smolvla config can load its processors too (R2, R3).
+from forcerft_drake.prior import processor_steps  # noqa: F401
+
 WRENCH_KEY = "observation.wrench"
 
 

@@ -1,32 +1,69 @@
-"""Batches for the prior: raw observation/demonstration batches -> SmolVLA inputs (R1, R5, R7).
+"""Batches and lerobot processor pipelines of the prior (R1, R2, R3, R5, R7).
 
-``prepare_batch`` does what lerobot's SmolVLA pre-processor does after normalization, without its
-pipeline machinery: the task gets a trailing newline (``NewLineTaskProcessorStep``) and is
-tokenized with the backbone's tokenizer, right-padded as ``pad_language_to`` says to
-``tokenizer_max_length`` (``TokenizerProcessorStep``). Normalization is not done here: state,
-wrench and actions arrive normalized with the frozen demonstration statistics (R2, R3), which is
-why the prior's configs map every feature type to IDENTITY.
+``prepare_batch`` is what the project's training and runtime use: it does what lerobot's SmolVLA
+pre-processor does after normalization, without its pipeline machinery. The task gets a trailing
+newline (``NewLineTaskProcessorStep``) and is tokenized with the backbone's tokenizer,
+right-padded as ``pad_language_to`` says to ``tokenizer_max_length``
+(``TokenizerProcessorStep``). State, wrench and actions arrive normalized with the frozen
+demonstration statistics ``PriorStats`` (R2, R3), which is why the prior's configs map every
+feature type to IDENTITY.
+
+Each checkpoint also carries those statistics as lerobot's own pipelines
+(``policy_preprocessor.json``, ``policy_postprocessor.json`` and their state files, written by
+``save_prior_processors``), so lerobot alone turns a raw observation into the runtime's chunk:
+
+- pre: rename (none), batch dim (the wrench's too, ``processor_steps``), the wrap-safe state
+  input (only where ``PriorStats.orientation`` is "tool_down",
+  ``processor_steps.ToolDownStateProcessorStep``), newline, tokenizer, mean/std of state, wrench
+  and relative action with the floored stds (``NormalizerProcessorStep`` with its own norm map
+  and eps 0: exactly R2's ``(x - mean) / std``), device and float32;
+- post: ``N_a^-1`` (``UnnormalizerProcessorStep``), so lerobot's action is the physical relative
+  action ``a ⊖ s_req`` of R3 (m, wrapped rad, absolute gripper opening in m), then cpu. The
+  runtime hands the scheduler the normalized chunk instead (R12 re-anchors in normalized units);
+  ``N_a`` of the postprocessor's output is that chunk, and ``actions.absolute(out, s_req)`` the
+  absolute targets.
 
 ``make_force_smolvla_pre_post_processors`` is the hook by which lerobot's
-``make_pre_post_processors`` finds pipelines for policy type ``force_smolvla``.
+``make_pre_post_processors`` finds pipelines for policy type ``force_smolvla``; it builds the same
+pipelines as the saved ones.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
+from pathlib import Path
 
+import numpy as np
 import torch
-from lerobot.policies.smolvla.processor_smolvla import make_smolvla_pre_post_processors
+from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
+from lerobot.processor import (
+    AddBatchDimensionProcessorStep,
+    DeviceProcessorStep,
+    NewLineTaskProcessorStep,
+    NormalizerProcessorStep,
+    PolicyProcessorPipeline,
+    RenameObservationsProcessorStep,
+    TokenizerProcessorStep,
+    UnnormalizerProcessorStep,
+    make_policy_processor_pipelines,
+)
 from lerobot.utils.constants import (
     ACTION,
     OBS_LANGUAGE_ATTENTION_MASK,
     OBS_LANGUAGE_TOKENS,
     OBS_STATE,
+    POLICY_POSTPROCESSOR_DEFAULT_NAME,
+    POLICY_PREPROCESSOR_DEFAULT_NAME,
 )
 
+from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.prior.backbone import resolve_backbone
 from forcerft_drake.prior.configuration_force_smolvla import WRENCH_KEY, ForceSmolVLAConfig
+from forcerft_drake.prior.demo_data import STATE_ORIENTATIONS, PriorStats
+from forcerft_drake.prior.processor_steps import (
+    AddBatchDimensionToKeysStep,
+    ToolDownStateProcessorStep,
+)
 
 TASK_KEY = "task"
 ACTION_IS_PAD_KEY = "action_is_pad"
@@ -106,8 +143,116 @@ def prepare_batch(policy, batch: dict) -> dict:
     return prepared
 
 
+PREPROCESSOR_FILE = f"{POLICY_PREPROCESSOR_DEFAULT_NAME}.json"
+POSTPROCESSOR_FILE = f"{POLICY_POSTPROCESSOR_DEFAULT_NAME}.json"
+# The configs keep IDENTITY for every feature (prepare_batch's inputs are normalized already);
+# the pipelines carry their own map, which is what lerobot's normalizer steps read.
+PRIOR_NORM_MAP = {kind: NormalizationMode.IDENTITY for kind in FeatureType} | {
+    FeatureType.STATE: NormalizationMode.MEAN_STD, FeatureType.ACTION: NormalizationMode.MEAN_STD}
+
+
+def lerobot_stats(stats: PriorStats, config) -> dict[str, dict[str, np.ndarray]]:
+    """The frozen statistics in lerobot's layout, for the features ``config`` has: state (of
+    the state input ``stats.orientation`` names) and wrench (R2), relative actions (R3), the
+    stds already floored when they were frozen."""
+    entries = {OBS_STATE: (stats.state_mean, stats.state_std),
+               WRENCH_KEY: (stats.wrench_mean, stats.wrench_std),
+               ACTION: (stats.action.mean, stats.action.std)}
+    features = {**config.input_features, **config.output_features}
+    return {key: {"mean": np.asarray(mean, dtype=float), "std": np.asarray(std, dtype=float)}
+            for key, (mean, std) in entries.items() if key in features}
+
+
+def _tokenizer_step(config) -> TokenizerProcessorStep:
+    step = TokenizerProcessorStep(tokenizer_name=resolve_backbone(config.vlm_model_name),
+                                  padding=config.pad_language_to, padding_side="right",
+                                  max_length=config.tokenizer_max_length)
+    # Saved as the config stores the backbone (repository-relative), not this clone's path.
+    step.tokenizer_name = config.vlm_model_name
+    return step
+
+
+def make_prior_processors(config, stats: PriorStats | dict | None = None,
+                          orientation: str = "tool_down") -> tuple[PolicyProcessorPipeline,
+                                                                   PolicyProcessorPipeline]:
+    """lerobot's pre/post-processor pipelines of a prior (force or plain SmolVLA config).
+
+    ``stats``: a ``PriorStats`` (whose orientation then wins over ``orientation``), the frozen
+    statistics already in lerobot's layout (``lerobot_stats``), or None (normalization passes
+    through, as lerobot's normalizer does for a key without statistics).
+    """
+    if isinstance(stats, PriorStats):
+        stats, orientation = lerobot_stats(stats, config), stats.orientation
+    input_steps = [RenameObservationsProcessorStep(rename_map={}),
+                   AddBatchDimensionProcessorStep()]
+    if WRENCH_KEY in config.input_features:
+        input_steps.append(AddBatchDimensionToKeysStep(keys=[WRENCH_KEY]))
+    if orientation == "tool_down":
+        input_steps.append(ToolDownStateProcessorStep())
+    elif orientation not in STATE_ORIENTATIONS:
+        raise ValueError(f"state orientation {orientation!r} is not one of "
+                         f"{', '.join(STATE_ORIENTATIONS)}")
+    input_steps += [
+        NewLineTaskProcessorStep(),
+        _tokenizer_step(config),
+        # eps 0: the floors keep every std positive, and R2 divides by the std itself.
+        NormalizerProcessorStep(features={**config.input_features, **config.output_features},
+                                norm_map=PRIOR_NORM_MAP, stats=stats, eps=0.0),
+        # After the normalization, so a float64 observation is normalized in float64.
+        DeviceProcessorStep(device=config.device, float_dtype="float32"),
+    ]
+    output_steps = [
+        UnnormalizerProcessorStep(features=dict(config.output_features), norm_map=PRIOR_NORM_MAP,
+                                  stats=None if stats is None else
+                                  {k: v for k, v in stats.items() if k == ACTION}, eps=0.0),
+        DeviceProcessorStep(device="cpu"),
+    ]
+    return make_policy_processor_pipelines(input_steps=input_steps, output_steps=output_steps)
+
+
 def make_force_smolvla_pre_post_processors(config: ForceSmolVLAConfig, dataset_stats=None):
-    """lerobot's pipelines for ``force_smolvla``: SmolVLA's, with the tokenizer loaded from the
-    resolved backbone path (the config keeps the repository-relative name)."""
-    resolved = dataclasses.replace(config, vlm_model_name=resolve_backbone(config.vlm_model_name))
-    return make_smolvla_pre_post_processors(resolved, dataset_stats=dataset_stats)
+    """lerobot's factory hook for ``force_smolvla``: ``make_prior_processors``. The statistics
+    must be the prior's frozen ones (a ``PriorStats`` or ``lerobot_stats`` of one), not a
+    demonstration dataset's raw ``meta.stats`` (absolute actions, raw orientation); without a
+    ``PriorStats`` the state input is "tool_down", the one ``forcerft train-prior`` freezes."""
+    return make_prior_processors(config, dataset_stats)
+
+
+def save_prior_processors(config, stats: PriorStats, directory: str | Path) -> None:
+    """Write the prior's pipelines into a checkpoint directory, as lerobot saves them."""
+    preprocessor, postprocessor = make_prior_processors(config, stats)
+    preprocessor.save_pretrained(directory)
+    postprocessor.save_pretrained(directory)
+
+
+def load_prior_processors(directory: str | Path, config=None) -> tuple[PolicyProcessorPipeline,
+                                                                       PolicyProcessorPipeline]:
+    """A checkpoint's saved pipelines through lerobot's ``make_pre_post_processors``, with the
+    tokenizer's repository-relative backbone resolved, so any working directory works (lerobot
+    alone resolves it against the working directory, as it does the config's backbone)."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    directory = Path(directory)
+    if config is None:
+        config = PreTrainedConfig.from_pretrained(directory)
+    if not (directory / PREPROCESSOR_FILE).is_file():
+        raise ForceRFTError(f"{directory}: no {PREPROCESSOR_FILE} (add it with "
+                            "scripts/add_prior_processors.py)")
+    resolved = resolve_backbone(config.vlm_model_name)
+    preprocessor, postprocessor = make_pre_post_processors(
+        config, pretrained_path=str(directory),
+        preprocessor_overrides={"tokenizer_processor": {"tokenizer_name": resolved}})
+    for step in preprocessor.steps:
+        if isinstance(step, TokenizerProcessorStep):
+            step.tokenizer_name = config.vlm_model_name  # re-saving stays portable
+    return preprocessor, postprocessor
+
+
+def add_processors_to_checkpoint(directory: str | Path) -> list[Path]:
+    """Migration of a checkpoint saved without pipelines: write them from its config.json and
+    forcerft_prior.json; the weights and both JSON files stay as they are. Returns the
+    pipelines' files."""
+    directory = Path(directory)
+    save_prior_processors(PreTrainedConfig.from_pretrained(directory),
+                          PriorStats.load(directory), directory)
+    return sorted(directory.glob("policy_*processor*"))

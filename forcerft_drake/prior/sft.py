@@ -92,13 +92,21 @@ def _optimizer(policy, config: SFTConfig):
                              eps=c.optimizer_eps, weight_decay=c.optimizer_weight_decay)
 
 
+def _save_prior(directory: Path, policy, stats: PriorStats, extra: dict | None = None) -> None:
+    """The prior's files: statistics (forcerft_prior.json, and lerobot's pipelines carrying
+    them, R2, R3), then config and weights, whose weights file marks the prior complete."""
+    from forcerft_drake.prior.factory import save_policy
+    from forcerft_drake.prior.processor_force_smolvla import save_prior_processors
+
+    stats.save(directory, extra)
+    save_prior_processors(policy.config, stats, directory)
+    save_policy(policy, directory)
+
+
 def _save_checkpoint(out: Path, step: int, policy, optimizer, sampler, config: SFTConfig,
                      stats: PriorStats, losses: list[float]) -> None:
-    from forcerft_drake.prior.factory import save_policy
-
     def write(directory: Path) -> None:
-        save_policy(policy, directory)
-        stats.save(directory)
+        _save_prior(directory, policy, stats)
         torch.save({"step": step, "optimizer": optimizer.state_dict(),
                     "torch_rng": torch.get_rng_state(),
                     "sampler": sampler.bit_generator.state, "losses": losses,
@@ -188,8 +196,6 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
             done = step + 1
             if done % config.checkpoint_every == 0 and done < config.steps:
                 _save_checkpoint(out, done, policy, optimizer, sampler, config, stats, losses)
-    from forcerft_drake.prior.factory import save_policy
-
     policy.eval()
     summary = {"dataset": str(dataset_dir), "task": task, "config": asdict(config),
                "frames": demos.size, "final_loss_mean_last_500": float(np.mean(losses[-500:])),
@@ -197,8 +203,6 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
                "updates_this_run": len(step_times),
                "update_time_total_s": float(np.sum(step_times)),
                "wall_time_s": time.perf_counter() - started}
-    # Statistics first: the weights file is what marks the prior as complete.
-    stats.save(out, {"use_force": config.use_force, "training": summary})
-    save_policy(policy, out)
+    _save_prior(out, policy, stats, {"use_force": config.use_force, "training": summary})
     shutil.rmtree(out / TRAINING_DIR, ignore_errors=True)
     return summary
