@@ -26,8 +26,10 @@ overrides a key). commands:
   collect-demos  record scripted-expert demonstrations as a LeRobotDataset v3
   train-prior    supervised fine-tuning of the force prior or the SmolVLA-SFT baseline (R7)
   online         human-in-the-loop residual RL with an operator in the loop (R18-R27, R30)
+  reproduce      the paper's whole protocol (Table I, Table II, curves) with a report
   render-corpus      render the station's randomized scenes for backbone pretraining
   pretrain-backbone  pretrain the prior's vision-language backbone on that corpus
+  probe-ft       read a HEX-E force/torque sensor's first samples (wiring a real cell)
 """
 
 
@@ -170,7 +172,15 @@ def cmd_evaluate(args) -> int:
                                 "evaluation.jobs": args.jobs})
     _preflight(scenario)
     out = fresh_file(Path(args.out))
-    report = evaluate(scenario, quiet=args.quiet)
+    records = None
+    if args.records is not None:
+        from forcerft_drake.outputs import fresh_directory
+        from forcerft_drake.scenario import PRIOR_CONTROLLERS
+
+        if scenario.controller not in PRIOR_CONTROLLERS:
+            raise ForceRFTError("--records: episode records need a prior controller")
+        records = fresh_directory(Path(args.records))
+    report = evaluate(scenario, quiet=args.quiet, records=records)
     write_atomic(out, json.dumps(report, indent=2))
     print(f"{scenario.task} / {report['controller']}: {report['successes']}/"
           f"{report['episodes']} successes; wrote {out}")
@@ -262,6 +272,56 @@ def cmd_online(args) -> int:
     return 0
 
 
+def cmd_reproduce(args) -> int:
+    from tqdm import tqdm
+
+    from forcerft_drake import reproduce
+    from forcerft_drake.report import write_report
+
+    unknown = sorted(set(args.tasks) - set(reproduce.TASKS))
+    if unknown:
+        raise ForceRFTError(f"--tasks: unknown task(s) {', '.join(unknown)} (choose from "
+                            f"{', '.join(reproduce.TASKS)})")
+    if args.trials < 1 or args.budget_minutes <= 0 or args.jobs < 1:
+        raise ForceRFTError("--trials and --jobs must be at least 1, --budget-minutes positive")
+    config = reproduce.ReproduceConfig(
+        tasks=list(dict.fromkeys(args.tasks)), trials=args.trials,
+        budget_minutes=args.budget_minutes, first_seed=args.first_seed,
+        curve=not args.no_curve, ablations=not args.no_ablations,
+        scenarios=str(Path(args.scenarios).resolve()) if args.scenarios else "")
+    for task in config.tasks:
+        for name in (f"{task}.yaml", f"{task}_operator.yaml"):
+            if not (config.scenario_dir() / name).is_file():
+                raise ForceRFTError(f"--scenarios: {config.scenario_dir() / name} not found")
+    out = Path(args.out)
+    if args.dry_run:
+        done = reproduce.load_done(out) if (out / reproduce.PLAN_FILE).is_file() else {}
+        plan = reproduce.estimate(config, done)
+        print(json.dumps({**plan, "wall_hours_here": round(reproduce.wall_time(
+            plan, args.jobs) / 3600, 2), "workers_here": args.jobs,
+            "wall_hours_on_32_cpus": round(reproduce.wall_time(plan, 32) / 3600, 2)},
+            indent=2))
+        return 0
+    reproduce.start(out, config)
+    executor = reproduce.make_executor(args.jobs, args.ray)
+    try:
+        with tqdm(unit="unit", disable=args.quiet) as bar:
+            def progress(done, total):
+                bar.total = total
+                bar.update(done - bar.n)
+
+            counts = reproduce.execute(out, config, executor, progress=progress,
+                                       log=lambda m: print(m, file=sys.stderr))
+    finally:
+        executor.shutdown()
+    failed = {p.name.removesuffix(".failed.json"): json.loads(p.read_text())["error"]
+              for p in sorted((out / reproduce.UNITS).glob("*.failed.json"))}
+    report = write_report(out, config, reproduce.load_done(out), failed)
+    print(f"reproduce: {counts['done']} units done, {counts['failed']} failed, "
+          f"{counts['blocked']} blocked; wrote {report}")
+    return 1 if counts["failed"] else 0
+
+
 def cmd_render_corpus(args) -> int:
     from forcerft_drake.prior.corpus import render_corpus
 
@@ -294,6 +354,25 @@ def cmd_pretrain_backbone(args) -> int:
     near = summary["held_out"].get("fixture_lateral_mm_near", {})
     print(json.dumps({"backbone": args.out, "held_out_fixture_lateral_mm_near": near,
                       "wall_time_s": round(summary["wall_time_s"], 1)}, indent=2))
+    return 0
+
+
+def cmd_probe_ft(args) -> int:
+    """A HEX-E's first samples (issue 12): the first check of a newly wired cell."""
+    from forcerft_drake.hardware.hexe import probe
+
+    if args.samples < 1:
+        raise ForceRFTError("--samples must be at least 1")
+    if not 1 <= args.speed <= 255:
+        raise ForceRFTError("--speed must be 1..255 ms between samples")
+    for sample in probe(args.host, args.port, args.samples, args.timeout, args.speed):
+        data = sample.to_dict()
+        if args.json:
+            print(json.dumps(data), flush=True)
+        else:
+            print(f"seq {data['sequence']:>8}  status {data['status']}  "
+                  + "  ".join(f"{key} {data[key]:+9.4f}" for key in
+                              ("fx", "fy", "fz", "tx", "ty", "tz")), flush=True)
     return 0
 
 
@@ -350,6 +429,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--jobs", type=int, help="parallel worker processes (key "
                     "evaluation.jobs, default 1)")
     ev.add_argument("--out", required=True, help="output JSON file, must not exist")
+    ev.add_argument("--records", metavar="DIR", help="write each episode's MCAP record "
+                    "into DIR (new or empty; prior controllers)")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
     ev.set_defaults(func=cmd_evaluate)
 
@@ -417,6 +498,32 @@ def build_parser() -> argparse.ArgumentParser:
     online.add_argument("--quiet", action="store_true")
     online.set_defaults(func=cmd_online)
 
+    rep = sub.add_parser(
+        "reproduce", help="the paper's protocol (R28-R31): Table I, Table II, curves",
+        description="Run the evaluation protocol as one resumable pipeline: for every task "
+        "SmolVLA-SFT and the force prior over --trials seeds, online runs of residual "
+        "imitation and ForceRFT (--budget-minutes each) and trials of their final actors; "
+        "on plug insertion the ablations without dw and without wrist feedback; ForceRFT at "
+        "every 500-cycle checkpoint. Every unit is one result file in DIR/units; a second "
+        "call continues. Writes DIR/report.md and DIR/figures/.")
+    rep.add_argument("--out", required=True, help="reproduction directory (new, or one to "
+                     "continue)")
+    rep.add_argument("--tasks", nargs="+", default=["plug_insertion", "ring_on_peg", "wiping"])
+    rep.add_argument("--trials", type=int, default=30)
+    rep.add_argument("--budget-minutes", type=float, default=30.0)
+    rep.add_argument("--first-seed", type=int, default=1000)
+    rep.add_argument("--no-curve", action="store_true", help="skip the checkpoint curve")
+    rep.add_argument("--no-ablations", action="store_true", help="skip Table II")
+    rep.add_argument("--scenarios", help="folder of <task>.yaml and <task>_operator.yaml "
+                     "(default diagrams/)")
+    rep.add_argument("--jobs", type=int, default=1, help="local worker processes (default 1)")
+    rep.add_argument("--ray", metavar="ADDRESS", help="run units as Ray tasks: local (a "
+                     "local Ray with --jobs CPUs), auto, or a cluster address")
+    rep.add_argument("--dry-run", action="store_true", help="print the plan, what is done "
+                     "and the estimated wall time; run nothing")
+    rep.add_argument("--quiet", action="store_true")
+    rep.set_defaults(func=cmd_reproduce)
+
     corpus = sub.add_parser(
         "render-corpus", help="render randomized scenes of every task for pretraining",
         description="Both cameras (128 px) over randomized scenes of all three tasks: fixture "
@@ -454,13 +561,32 @@ def build_parser() -> argparse.ArgumentParser:
     pretrain.add_argument("--resume", action="store_true", help="continue an interrupted run")
     pretrain.add_argument("--quiet", action="store_true", help="no progress bar")
     pretrain.set_defaults(func=cmd_pretrain_backbone)
+
+    probe_ft = sub.add_parser(
+        "probe-ft", help="read a HEX-E force/torque sensor's first samples",
+        description="Connect to an OnRobot HEX-E (Ethernet DAQ UDP protocol), start "
+        "streaming and print N samples in N and N m with their sequence and status. No "
+        "answer is one line and exit code 2. The first check when wiring a cell "
+        "(docs/hardware.md).")
+    probe_ft.add_argument("--host", required=True, help="the sensor's (Compute Box's) "
+                          "address")
+    probe_ft.add_argument("--port", type=int, default=49152, help="UDP port (default 49152)")
+    probe_ft.add_argument("--samples", type=int, default=10, help="samples to print")
+    probe_ft.add_argument("--speed", type=int, default=1,
+                          help="ms between samples (the sensor streams at 1000/SPEED Hz)")
+    probe_ft.add_argument("--timeout", type=float, default=1.0,
+                          help="seconds to wait for an answer (default 1)")
+    probe_ft.add_argument("--json", action="store_true",
+                          help="one JSON object per line: fx fy fz tx ty tz, sequence, "
+                          "sample, status")
+    probe_ft.set_defaults(func=cmd_probe_ft)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command in ("run", "evaluate", "train-prior", "online", "render-corpus",
+    if args.command in ("run", "evaluate", "train-prior", "online", "reproduce", "render-corpus",
                         "pretrain-backbone"):
         import torch
 

@@ -71,7 +71,7 @@ def test_evaluation_defaults_come_from_the_scenario(monkeypatch, tmp_path):
     seen = {}
 
     def fake_episode(args):
-        scenario, seed, actor = args
+        scenario, seed, actor, records = args
         seen.setdefault("seeds", []).append(seed)
         seen["controller"] = scenario.controller
         return {"seed": seed, "success": True, "protective_stop": False, "timed_out": False}
@@ -131,3 +131,31 @@ def test_online_and_demos_refuse_bad_input_in_one_line(tmp_path, capsys, argv, m
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
     assert not Path(tmp_path / "X").exists()
+
+
+def test_evaluate_writes_records_on_request(monkeypatch, tmp_path, capsys):
+    """--records DIR: one MCAP record per episode (R20), for prior controllers only."""
+    from forcerft_drake import episode
+
+    paths = []
+
+    def fake_run(scenario, seed, actor=None, record_path=None, **_):
+        paths.append(record_path)
+
+        class Result:
+            def to_dict(self):
+                return {"seed": seed, "success": False, "protective_stop": False,
+                        "timed_out": True}
+
+        return Result(), None
+
+    monkeypatch.setattr(episode, "run_episode", fake_run)
+    monkeypatch.setattr(cli, "_preflight", lambda scenario, devices=True: None)
+    plug = str(DIAGRAMS / "plug_insertion.yaml")
+    assert cli.main(["evaluate", plug, "--episodes", "2", "--out", str(tmp_path / "e.json"),
+                     "--records", str(tmp_path / "rec"), "--quiet"]) == 0
+    assert paths == [tmp_path / "rec" / "episode_01000.mcap",
+                     tmp_path / "rec" / "episode_01001.mcap"]
+    assert cli.main(["evaluate", plug, "--controller", "expert", "--out",
+                     str(tmp_path / "x.json"), "--records", str(tmp_path / "r2")]) == 2
+    assert "need a prior controller" in capsys.readouterr().err
