@@ -151,3 +151,25 @@ def test_dry_run_states_units_and_time(tmp_path, capsys):
     assert plan_["wall_hours_here"] > plan_["wall_hours_on_32_cpus"] > 0
     assert not (tmp_path / "r").exists()  # a dry run writes nothing
     assert cli.main(["reproduce", "--out", str(tmp_path / "r"), "--tasks", "juggling"]) == 2
+
+
+@pytest.mark.slow
+def test_a_tiny_real_plan_end_to_end(tmp_path):
+    """The real units: plug insertion, 2 trials, 1-minute online budgets (R29, R30). The
+    report's Table I counts are those of the trial result files."""
+    from forcerft_drake import cli
+
+    out = tmp_path / "tiny"
+    argv = ["reproduce", "--out", str(out), "--tasks", "plug_insertion", "--trials", "2",
+            "--budget-minutes", "1", "--no-ablations", "--jobs", "2", "--quiet"]
+    assert cli.main(argv) == 0
+    done = reproduce.load_done(out)
+    assert len(done) == 2 * 2 + 2 + 2 * 2  # prior trials, two online runs, their actors
+    report = (out / "report.md").read_text()
+    for method, label in (("smolvla_sft", "SmolVLA-SFT"), ("force_prior",
+                                                          "force-conditioned prior")):
+        k = sum(r["success"] for r in done.values()
+                if r["unit"]["kind"] == "trial" and r["unit"]["method"] == method)
+        assert f"| {label} | {k}/2 [" in report
+    assert cli.main(argv) == 0  # a second call finds everything done
+    assert len(reproduce.load_done(out)) == len(done)
