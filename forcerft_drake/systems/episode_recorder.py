@@ -166,6 +166,11 @@ class EpisodeRecorder(LeafSystem):
     def decisions_written(self) -> int:
         return self._written
 
+    def add_metadata(self, name: str, data: dict) -> None:
+        """A metadata record written now, e.g. a paced run's decision-loop timing, known
+        only at the end (issue 12)."""
+        self._writer.add_metadata(name, {k: json.dumps(v) for k, v in data.items()})
+
     def finish(self, t: float, outcome: dict) -> Path:
         """Write the outcome (R20: detector and operator) and the end-of-episode segment
         boundary, close the file and move it into place."""

@@ -48,9 +48,21 @@ class TeleopOperator(Operator):
         # Edge detection of the buttons needs the previous report; device input is outside
         # the simulation state by nature (it cannot be replayed from a context).
         self._buttons = (0, 0)
+        self._lost = False
+
+    def device_alive(self) -> bool:
+        """False once the device failed to report (unplugged): a hardware station stops,
+        since no takeover is possible any more (issue 12)."""
+        return not self._lost
 
     def decide(self, context, t, s, w, in_control, target, memory):
-        axes, buttons = self._device()
+        if self._lost:
+            return False, target
+        try:
+            axes, buttons = self._device()
+        except Exception:  # noqa: BLE001 - a vanished device must not crash the episode
+            self._lost = True
+            return False, target
         buttons = tuple(buttons) + (0,) * max(0, 2 - len(buttons))
         pressed = [b and not p for b, p in zip(buttons[:2], self._buttons, strict=True)]
         self._buttons = buttons[:2]

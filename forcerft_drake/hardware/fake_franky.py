@@ -1,0 +1,306 @@
+"""A stand-in for ``franky`` (franky-control 2.0) at the API surface the FR3 driver uses
+(issue 12, item 4), driven by a plant instead of libfranka's network protocol.
+
+Why not a libfranka-protocol fake: ``franky-sim`` (PyPI) serves libfranka's protocol, but
+its robots are torque-controlled and franky's Cartesian impedance motion is a client-side
+torque loop, so the fake's plant would have to take joint torques and step at 1 kHz in real
+time. The project's Drake plant runs at about 0.7x real time at a 1 ms step (DESIGN.md), on a
+Python server, on two shared cores: the 1 kHz loop would miss its deadlines. Here the
+station's own impedance controller (stations/impedance.py, the simulated counterpart of
+franky's) closes the loop inside the plant, and this module reproduces franky's calls and
+exceptions around it.
+
+Names and signatures follow franky's stubs (``franky/_franky.pyi``): ``Affine(translation,
+quaternion xyzw)``, ``RobotPose.end_effector_pose``, ``CartesianReference(target=...)``,
+``CartesianImpedanceTrackingMotion(translational_stiffness=..., rotational_stiffness=...,
+translational_error_clip=..., rotational_error_clip=...).set_reference``, ``Robot(
+fci_hostname)`` with ``set_collision_behavior``, ``move(motion, asynchronous=True)``,
+``poll_motion``, ``join_motion``, ``stop``, ``recover_from_errors``, ``has_errors``,
+``is_in_control``, ``current_pose``, ``current_joint_positions``; ``ControlException``
+(reflexes) and ``NetworkException`` (a lost connection).
+
+A plant is registered under a host name (``register_plant``); ``Robot`` of an unknown name
+fails as libfranka does when nothing answers. A plant provides ``state()`` -> (alive
+counter, end-effector pose as 4x4, q (7), reflex message or ""), ``send_reference(4x4)``,
+``configure(gains: dict)``, ``set_collision(force, torque)`` and ``recover()``.
+``KinematicPlant`` is a small plant for tests; the loopback cell's plant is a SimStation
+(``hardware.loopback_link.LinkPlant``).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+
+class ControlException(Exception):  # noqa: N818 - franky's name
+    pass
+
+
+class NetworkException(Exception):  # noqa: N818 - franky's name
+    pass
+
+
+class CommandException(Exception):  # noqa: N818 - franky's name
+    pass
+
+
+def _quat_to_matrix(q) -> np.ndarray:
+    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def _matrix_to_quat(R) -> np.ndarray:
+    """xyzw (franky's order), w >= 0."""
+    R = np.asarray(R, dtype=float)
+    t = np.trace(R)
+    if t > 0:
+        s = 2 * np.sqrt(t + 1)
+        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, s / 4]
+    else:
+        i = int(np.argmax(np.diag(R)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2 * np.sqrt(1 + R[i, i] - R[j, j] - R[k, k])
+        q = [0.0] * 4
+        q[i] = s / 4
+        q[j] = (R[j, i] + R[i, j]) / s
+        q[k] = (R[k, i] + R[i, k]) / s
+        q[3] = (R[k, j] - R[j, k]) / s
+    q = np.asarray(q)
+    return q if q[3] >= 0 else -q
+
+
+class Affine:
+    def __init__(self, translation=None, quaternion=None):
+        matrix = np.eye(4)
+        if translation is not None and np.shape(translation) == (4, 4):
+            matrix = np.array(translation, dtype=float)
+        elif isinstance(translation, Affine):
+            matrix = translation.matrix.copy()
+        else:
+            if translation is not None:
+                matrix[:3, 3] = np.asarray(translation, dtype=float)
+            if quaternion is not None:
+                matrix[:3, :3] = _quat_to_matrix(quaternion)
+        self._matrix = matrix
+
+    @property
+    def matrix(self) -> np.ndarray:
+        return self._matrix.copy()
+
+    @property
+    def translation(self) -> np.ndarray:
+        return self._matrix[:3, 3].copy()
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        return _matrix_to_quat(self._matrix[:3, :3])
+
+    @property
+    def inverse(self) -> Affine:
+        return Affine(np.linalg.inv(self._matrix))
+
+    def __mul__(self, other: Affine) -> Affine:
+        return Affine(self._matrix @ other._matrix)
+
+    def __repr__(self) -> str:
+        return f"Affine(t={self.translation.tolist()}, q={self.quaternion.tolist()})"
+
+
+class RobotPose:
+    def __init__(self, end_effector_pose: Affine, elbow_state=None):
+        self.end_effector_pose = Affine(end_effector_pose)
+        self.elbow_state = elbow_state
+
+
+class CartesianReference:
+    def __init__(self, target: Affine | None = None, target_twist=None,
+                 target_acceleration=None):
+        self.target = Affine() if target is None else Affine(target)
+        self.target_twist, self.target_acceleration = target_twist, target_acceleration
+
+
+class CartesianImpedanceTrackingMotion:
+    def __init__(self, translational_stiffness: float = 500, rotational_stiffness: float = 50,
+                 translational_error_clip=None, rotational_error_clip=None, **kwargs):
+        self.gains = {"translational_stiffness": float(translational_stiffness),
+                      "rotational_stiffness": float(rotational_stiffness),
+                      "translational_error_clip": None if translational_error_clip is None
+                      else np.asarray(translational_error_clip, dtype=float).tolist(),
+                      "rotational_error_clip": None if rotational_error_clip is None
+                      else np.asarray(rotational_error_clip, dtype=float).tolist()}
+        self._reference: CartesianReference | None = None
+        self._robot: Robot | None = None
+
+    def set_reference(self, reference: CartesianReference) -> None:
+        matrix = reference.target.matrix
+        if not np.all(np.isfinite(matrix)):
+            raise ValueError("reference must be finite")  # franky validates references
+        self._reference = reference
+        if self._robot is not None and self._robot.is_in_control:
+            self._robot._plant.send_reference(matrix)
+
+    def get_reference(self) -> CartesianReference | None:
+        return self._reference
+
+
+_PLANTS: dict[str, object] = {}
+_PLANTS_LOCK = threading.Lock()
+
+
+def register_plant(hostname: str, plant) -> None:
+    with _PLANTS_LOCK:
+        _PLANTS[hostname] = plant
+
+
+def unregister_plant(hostname: str) -> None:
+    with _PLANTS_LOCK:
+        _PLANTS.pop(hostname, None)
+
+
+class Robot:
+    control_rate = 0.001
+    degrees_of_freedom = 7
+
+    def __init__(self, fci_hostname: str, relative_dynamics_factor: float = 1.0,
+                 default_torque_threshold: float = 20.0, default_force_threshold: float = 30.0,
+                 timeout: float = 0.1, **kwargs):
+        with _PLANTS_LOCK:
+            plant = _PLANTS.get(fci_hostname)
+        if plant is None:
+            raise NetworkException(f"libfranka: Connection to FCI at {fci_hostname} timed "
+                                   "out")
+        self.fci_hostname = fci_hostname
+        self.relative_dynamics_factor = relative_dynamics_factor
+        self._plant = plant
+        # s without a state: the connection is lost. libfranka gives up after a few missed
+        # 1 kHz packets; the rehearsal's plant publishes after each chunk it advances, and
+        # on a loaded 2-core machine 50 ms gaps happen (stops before any fault was injected)
+        self._timeout = timeout
+        self._motion: CartesianImpedanceTrackingMotion | None = None
+        self._error: Exception | None = None
+        self._last_alive, self._alive_at = None, time.perf_counter()
+        self._state = None
+        plant.set_collision(default_force_threshold, default_torque_threshold)
+        self._read()
+
+    def _read(self):
+        alive, pose, q, reflex = self._plant.state()
+        now = time.perf_counter()
+        if alive != self._last_alive:
+            self._last_alive, self._alive_at = alive, now
+        self._state = (pose, q)
+        if self._motion is not None and self._error is None:
+            if reflex:
+                self._error = ControlException(
+                    f"libfranka: Move command aborted: motion aborted by reflex! [{reflex}]")
+            elif now - self._alive_at > self._timeout:
+                self._error = NetworkException("libfranka: UDP receive: Timeout")
+        return self._state
+
+    def set_collision_behavior(self, torque_thresholds, force_thresholds) -> None:
+        self._plant.set_collision(float(np.max(force_thresholds)),
+                                  float(np.max(torque_thresholds)))
+
+    def move(self, motion, asynchronous: bool = False) -> None:
+        if self._error is not None or self.has_errors:
+            raise ControlException("libfranka: Move command rejected: robot has errors")
+        if not isinstance(motion, CartesianImpedanceTrackingMotion):
+            raise CommandException("the stand-in runs CartesianImpedanceTrackingMotion only")
+        self._plant.configure(motion.gains)
+        motion._robot = self
+        self._motion = motion
+        if motion._reference is not None:
+            self._plant.send_reference(motion._reference.target.matrix)
+        if not asynchronous:
+            self.join_motion()
+
+    def poll_motion(self) -> bool:
+        self._read()
+        if self._error is not None:
+            error, self._error, self._motion = self._error, None, None
+            self._failed = True
+            raise error
+        return self._motion is not None
+
+    def join_motion(self, timeout: float | None = None) -> bool:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while deadline is None or time.monotonic() < deadline:
+            if not self.poll_motion():
+                return True
+            time.sleep(0.01)
+        return False
+
+    def stop(self) -> None:
+        self._motion = None
+
+    def recover_from_errors(self) -> bool:
+        self._plant.recover()
+        self._error, self._failed = None, False
+        return True
+
+    @property
+    def has_errors(self) -> bool:
+        self._read()
+        return bool(getattr(self, "_failed", False) or self._plant.state()[3])
+
+    @property
+    def is_in_control(self) -> bool:
+        self._read()
+        return self._motion is not None and self._error is None
+
+    @property
+    def current_pose(self) -> RobotPose:
+        pose, _ = self._read()
+        return RobotPose(Affine(pose))
+
+    @property
+    def current_joint_positions(self) -> np.ndarray:
+        _, q = self._read()
+        return np.array(q, dtype=float)
+
+
+class KinematicPlant:
+    """A plant for tests: the end effector moves to the reference at ``speed`` (m/s, and
+    rad/s of the rotation), computed when read; ``reflex`` (a message) aborts motions;
+    ``frozen`` stops its state from updating (a lost connection)."""
+
+    def __init__(self, pose=None, speed: float = 0.1):
+        self.pose = np.eye(4) if pose is None else np.array(pose, dtype=float)
+        self.reference = self.pose.copy()
+        self.speed = speed
+        self.gains: dict = {}
+        self.collision = (None, None)
+        self.reflex = ""
+        self.frozen = False
+        self._alive = 0
+        self._at = time.perf_counter()
+
+    def state(self):
+        now = time.perf_counter()
+        if not self.frozen:
+            step = self.speed * (now - self._at)
+            delta = self.reference[:3, 3] - self.pose[:3, 3]
+            distance = np.linalg.norm(delta)
+            if distance > 0:
+                self.pose[:3, 3] += delta * min(1.0, step / distance)
+            self.pose[:3, :3] = self.reference[:3, :3]
+            self._alive += 1
+        self._at = now
+        return self._alive, self.pose.copy(), np.zeros(7), self.reflex
+
+    def send_reference(self, matrix) -> None:
+        self.reference = np.array(matrix, dtype=float)
+
+    def configure(self, gains: dict) -> None:
+        self.gains = dict(gains)
+
+    def set_collision(self, force: float, torque: float) -> None:
+        self.collision = (force, torque)
+
+    def recover(self) -> None:
+        self.reflex = ""

@@ -1,0 +1,116 @@
+"""The FR3 through franky-control (issue 12, item 2): Cartesian impedance tracking of the
+station's reference, franky's collision thresholds from the scenario, and reflexes and
+connection losses reported, never raised, once the motion runs.
+
+franky's ``CartesianImpedanceTrackingMotion`` keeps one impedance controller alive in
+franky's 1 kHz C++ loop and reads the newest reference every cycle; the station updates
+it from its own loop (the interpolated 10 Hz target, as the simulated impedance controller
+does). franky clips the error per axis; the simulated controller clips its norm: the same
+clip value bounds the force by at most sqrt(3) more here.
+
+The TCP is ``ee_to_tcp`` in franky's end-effector frame (the frame Desk's end-effector
+configuration defines); identity when Desk's end effector is already the TCP.
+
+``franky`` is the module to use: the real one (``import franky``), or
+``forcerft_drake.hardware.fake_franky`` in loopback.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from forcerft_drake.errors import ForceRFTError
+
+REFLEX, CONNECTION = "reflex", "connection"
+
+
+class FrankaArm:
+    def __init__(self, host: str, *, franky=None, translational_stiffness: float = 1000.0,
+                 rotational_stiffness: float = 40.0, max_translation_error: float = 0.02,
+                 max_rotation_error: float = 0.25, collision_force: float = 80.0,
+                 collision_torque: float = 30.0, X_ee_tcp: np.ndarray | None = None):
+        self.host = host
+        self._franky = franky
+        self.gains = dict(translational_stiffness=translational_stiffness,
+                          rotational_stiffness=rotational_stiffness,
+                          translational_error_clip=np.full(3, max_translation_error),
+                          rotational_error_clip=np.full(3, max_rotation_error))
+        self.collision_force, self.collision_torque = collision_force, collision_torque
+        self.X_ee_tcp = np.eye(4) if X_ee_tcp is None else np.asarray(X_ee_tcp, float)
+        self._X_tcp_ee = np.linalg.inv(self.X_ee_tcp)
+        self._identity = bool(np.allclose(self.X_ee_tcp, np.eye(4)))
+        self.robot = self.motion = None
+        self.recovered = False
+
+    def connect(self) -> np.ndarray:
+        """Connect, recover from a previous episode's errors, set the collision thresholds
+        and start the impedance motion at the current pose; returns X_base_tcp (4x4). A
+        robot that does not answer is one ForceRFTError line."""
+        franky = self._franky
+        if franky is None:
+            try:
+                import franky
+            except ImportError:
+                raise ForceRFTError("the FR3 needs franky-control: pip install "
+                                    "'forcerft_drake[hardware]'") from None
+            self._franky = franky
+        try:
+            robot = franky.Robot(self.host)
+        except Exception as error:  # noqa: BLE001 - libfranka's exceptions, one line
+            raise ForceRFTError(f"FR3 at {self.host}: {str(error).splitlines()[0]}") from None
+        self.robot = robot
+        try:
+            if robot.has_errors:  # a reflex of the previous episode (R29: a new trial)
+                self.recovered = bool(robot.recover_from_errors())
+            robot.set_collision_behavior([self.collision_torque] * 7,
+                                         [self.collision_force] * 6)
+            self.motion = franky.CartesianImpedanceTrackingMotion(**self.gains)
+            X_ee = robot.current_pose.end_effector_pose
+            self.motion.set_reference(franky.CartesianReference(target=X_ee))
+            robot.move(self.motion, asynchronous=True)
+        except Exception as error:  # noqa: BLE001
+            raise ForceRFTError(f"FR3 at {self.host}: cannot start the impedance motion: "
+                                f"{str(error).splitlines()[0]}") from None
+        return self.tcp_pose()
+
+    def tcp_pose(self) -> np.ndarray:
+        X_ee = np.asarray(self.robot.current_pose.end_effector_pose.matrix, dtype=float)
+        return X_ee if self._identity else X_ee @ self.X_ee_tcp
+
+    def joint_positions(self) -> np.ndarray:
+        return np.asarray(self.robot.current_joint_positions, dtype=float)
+
+    def send(self, X_base_tcp: np.ndarray) -> None:
+        """The new reference of the impedance motion (the TCP pose in the base frame)."""
+        franky = self._franky
+        X_ee = np.asarray(X_base_tcp, dtype=float) @ self._X_tcp_ee
+        from forcerft_drake.hardware.fake_franky import _matrix_to_quat
+
+        self.motion.set_reference(franky.CartesianReference(
+            target=franky.Affine(X_ee[:3, 3], _matrix_to_quat(X_ee[:3, :3]))))
+
+    def poll(self) -> tuple[str, str] | None:
+        """None while the motion runs; otherwise (reflex | connection, libfranka's message)."""
+        franky = self._franky
+        try:
+            running = self.robot.poll_motion()
+        except franky.NetworkException as error:
+            return CONNECTION, str(error).splitlines()[0]
+        except franky.ControlException as error:
+            message = str(error).splitlines()[0]
+            lost = "communication_constraints_violation" in message
+            return (CONNECTION if lost else REFLEX), message
+        except Exception as error:  # noqa: BLE001 - anything else stops the robot too
+            return REFLEX, f"{type(error).__name__}: {error}"
+        return None if running else (REFLEX, "the impedance motion ended")
+
+    def stop(self) -> None:
+        if self.robot is not None:
+            try:
+                self.robot.stop()
+            except Exception:  # noqa: BLE001 - stopping a robot that is gone
+                pass
+
+    def close(self) -> None:
+        self.stop()
+        self.robot = self.motion = None

@@ -1,0 +1,294 @@
+"""The HardwareStation on the loopback cell (issue 12): SimStation's port contract, the
+drivers against the fakes, and every fault of item 5 turned into a protective stop within
+one decision, the episode failed (R29) and its record closed with the cause (R20). Commands
+are accepted or held as R4 says; a takeover device that vanishes stops the cell (R11, R24).
+"""
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from forcerft_drake.cli import main
+from forcerft_drake.episode import advance_until_done, build_episode, run_episode
+from forcerft_drake.errors import ForceRFTError
+from forcerft_drake.hardware import fake_franky
+from forcerft_drake.hardware import loopback_link as L
+from forcerft_drake.hardware.franka import CONNECTION, REFLEX, FrankaArm
+from forcerft_drake.hardware.teleop_devices import RecordedReports
+from forcerft_drake.scenario import load_scenario
+from forcerft_drake.stations.hardware_station import compensate, tool_gravity
+from forcerft_drake.stations.impedance import STATUS_PROTECTIVE_STOP, STATUS_STOP_CAUSE
+from forcerft_drake.stations.sim_station import SimStation, StationConfig
+from forcerft_drake.tasks import make_task
+
+LOOPBACK = Path(__file__).resolve().parents[1] / "diagrams/hardware_loopback/plug_insertion.yaml"
+
+
+def test_scenario_selects_the_hardware_station_and_names_bad_keys(tmp_path):
+    scenario = load_scenario(LOOPBACK)
+    assert scenario.station.kind == "hardware" and scenario.station.loopback
+    path = tmp_path / "bad.yaml"
+    path.write_text("task: plug_insertion\nstation: {kind: hardware, hardware: "
+                    "{ft_port: abc}}\n")
+    with pytest.raises(ForceRFTError, match=r"station\.hardware\.ft_port: expected an "
+                       "integer"):
+        load_scenario(path)
+    path.write_text("task: plug_insertion\nstation: {kind: sim, loopback: true}\n")
+    with pytest.raises(ForceRFTError, match=r"station\.loopback: only a hardware station"):
+        load_scenario(path)
+    path.write_text("task: plug_insertion\nstation: {kind: hardware}\n")
+    with pytest.raises(ForceRFTError, match="camera_ext_serial"):
+        load_scenario(path)
+
+
+def test_the_defaults_describe_the_simulated_cell():
+    """The loopback rehearses the models' cell: the sensor frame and tool load in the
+    defaults are the SimStation's (so R1's wrench means the same on both stations)."""
+    scenario = load_scenario(LOOPBACK)
+    hw = scenario.station.hardware
+    task = make_task("plug_insertion")
+    init = task.sample_initial_state(0)
+    station = SimStation(task, init, StationConfig(cameras=False))
+    context = station.CreateDefaultContext()
+    station.set_initial_state(context)
+    plant = station.plant
+    plant_context = plant.GetMyContextFromRoot(context)
+    X_sensor = plant.EvalBodyPoseInWorld(plant_context, plant.GetBodyByName("gripper_base"))
+    mass, moment = 0.0, np.zeros(3)
+    for name in ("gripper_base", "left_finger", "right_finger"):
+        body = plant.GetBodyByName(name)
+        X = plant.EvalBodyPoseInWorld(plant_context, body)
+        mass += body.default_mass()
+        moment += body.default_mass() * (X_sensor.inverse() @ (X @ body.default_com()))
+    assert hw.tool_mass == pytest.approx(mass)
+    np.testing.assert_allclose(hw.tool_com, moment / mass, atol=1e-3)
+    from forcerft_drake.stations.kinematics import X_GRIPPER_TCP
+
+    np.testing.assert_allclose(hw.sensor_in_tcp[:3], X_GRIPPER_TCP.inverse().translation())
+
+
+def test_compensation_recovers_the_contact_wrench_after_a_bias():
+    rng = np.random.default_rng(0)
+    from pydrake.math import RollPitchYaw
+
+    X_tcp_sensor = np.eye(4)
+    X_tcp_sensor[2, 3] = -0.145
+    mass, com = 0.925, [0.0, 0.0, 0.0586]
+    for _ in range(20):
+        X0, X = np.eye(4), np.eye(4)
+        X0[:3, :3] = RollPitchYaw([np.pi, 0, 0.3]).ToRotationMatrix().matrix()
+        X[:3, :3] = RollPitchYaw(rng.uniform(-0.4, 0.4, 3) + [np.pi, 0, 0]
+                                 ).ToRotationMatrix().matrix()
+        X[:3, 3] = rng.uniform(0.3, 0.6, 3)
+        f_env = rng.normal(size=3) * 5
+        m_env_tcp = rng.normal(size=3) * 0.3
+        R_s = (X @ X_tcp_sensor)[:3, :3]
+        p_ts = (X @ X_tcp_sensor)[:3, 3] - X[:3, 3]
+        m_env_sensor = m_env_tcp + np.cross(-p_ts, f_env)
+        offset = rng.normal(size=6)
+        raw = np.r_[R_s.T @ f_env, R_s.T @ m_env_sensor] + tool_gravity(R_s, mass, com)
+        R0 = (X0 @ X_tcp_sensor)[:3, :3]
+        at_bias = tool_gravity(R0, mass, com) + offset
+        reading = raw + offset - at_bias  # the device subtracts what it read at the bias
+        np.testing.assert_allclose(compensate(reading, X, X_tcp_sensor, mass, com, R0),
+                                   np.r_[f_env, m_env_tcp], atol=1e-9)
+
+
+def test_fr3_driver_over_the_franky_stand_in():
+    plant = fake_franky.KinematicPlant(speed=1.0)
+    fake_franky.register_plant("test-robot", plant)
+    try:
+        arm = FrankaArm("test-robot", franky=fake_franky, collision_force=55.0,
+                        collision_torque=25.0, translational_stiffness=900.0)
+        X = arm.connect()
+        np.testing.assert_allclose(X, np.eye(4))
+        assert plant.collision == (55.0, 25.0)
+        assert plant.gains["translational_stiffness"] == 900.0
+        target = np.eye(4)
+        target[:3, 3] = [0.01, 0.0, 0.02]
+        arm.send(target)
+        time.sleep(0.05)
+        np.testing.assert_allclose(arm.tcp_pose(), target, atol=1e-9)
+        assert arm.poll() is None
+        plant.reflex = "cartesian_reflex"
+        kind, message = arm.poll()
+        assert kind == REFLEX and "reflex" in message
+        # The next episode's connect recovers first (franky recover_from_errors).
+        arm2 = FrankaArm("test-robot", franky=fake_franky)
+        arm2.connect()
+        assert arm2.recovered and arm2.poll() is None
+        plant.frozen = True
+        time.sleep(0.15)
+        assert arm2.poll()[0] == CONNECTION
+    finally:
+        fake_franky.unregister_plant("test-robot")
+    with pytest.raises(ForceRFTError, match="FR3 at nowhere: libfranka"):
+        FrankaArm("nowhere", franky=fake_franky).connect()
+
+
+def test_a_real_cell_with_an_absent_robot_fails_before_writing(tmp_path, capsys):
+    path = tmp_path / "cell.yaml"
+    path.write_text("task: plug_insertion\ncontroller: expert\nstation: {kind: hardware, "
+                    "cameras: false, hardware: {robot_host: 127.0.0.1, ft_host: 127.0.0.1, "
+                    "ft_port: 9, gripper_port: /dev/no-such-port}}\n")
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out), "--no-replay", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("forcerft: error: ")
+    assert "FR3" in err or "HEX-E" in err
+    assert not out.exists()
+
+
+# -- on the loopback cell -------------------------------------------------------------------
+def run_until(scenario_overrides=None, inject=None, at=0.5, until=1.6, operator=None,
+              controller="expert"):
+    """A short paced loopback episode; ``inject(station)`` at ``at`` s. Returns the
+    station, the status and the stop time."""
+    overrides = {"controller": controller, **(scenario_overrides or {})}
+    scenario = load_scenario(LOOPBACK, overrides)
+    task = make_task("plug_insertion")
+    task.time_limit = until
+    bundle = build_episode(scenario, 0, task=task)
+    station = bundle.station
+    simulator = Simulator(bundle.diagram)
+    context = simulator.get_mutable_context()
+    injected = {}
+    try:
+        station.set_initial_state(context)
+        simulator.set_target_realtime_rate(1.0)
+        simulator.Initialize()
+
+        def on_check(t, speed):
+            if inject is not None and not injected and t >= at - 1e-9:
+                injected["wall"] = time.perf_counter()
+                injected["t"] = t
+                inject(station)
+            return False
+
+        _, stopped, _, _ = advance_until_done(simulator, task, station, bundle.init,
+                                              on_check)
+        status = station.GetOutputPort("command_status").Eval(
+            station.GetMyContextFromRoot(context))
+        return station, status, context.get_time(), injected
+    finally:
+        station.close()
+
+
+def test_loopback_station_keeps_the_port_contract_and_runs_the_expert():
+    scenario = load_scenario(LOOPBACK, {"controller": "expert"})
+    task = make_task("plug_insertion")
+    sim = SimStation(task, task.sample_initial_state(0), scenario.station)
+    bundle = build_episode(scenario, 0, task=task)
+    hw = bundle.station
+    for kind in ("input", "output"):
+        count = getattr(sim, f"num_{kind}_ports")()
+        names = {getattr(sim, f"get_{kind}_port")(i).get_name() for i in range(count)}
+        hw_names = {getattr(hw, f"get_{kind}_port")(i).get_name()
+                    for i in range(getattr(hw, f"num_{kind}_ports")())}
+        assert names == hw_names  # the privileged held_object_pose included, in loopback
+    station, status, t, _ = run_until(until=1.5)
+    assert status[STATUS_PROTECTIVE_STOP] == 0, station.faults
+    timing = station.timing()
+    assert timing["decisions"] >= 14
+    assert station.devices is None  # closed
+    # The F/T bytes crossed a UDP socket: the wrench came from the HEX-E driver.
+
+
+FAULTS = {
+    # name: (inject, expected cause)
+    "ft_pause": (lambda s: s.inject(L.F_FT_PAUSE, 0.5), "ft_timeout"),
+    "ft_reorder": (lambda s: s.inject(L.F_FT_REORDER, 1), "ft_out_of_order"),
+    "ft_status": (lambda s: s.inject(L.F_FT_STATUS, 0x20), "ft_status"),
+    "ft_saturated": (lambda s: s.inject(L.F_FT_SATURATE, 1), "ft_out_of_range"),
+    "robot_reflex": (lambda s: s.inject(L.F_ROBOT_REFLEX, 1), "robot_reflex"),
+    "robot_connection": (lambda s: s.inject(L.F_ROBOT_DISCONNECT, 1), "robot_connection"),
+    "gripper_timeout": (lambda s: s.inject(L.F_GRIPPER_SILENT, 1), "gripper"),
+    "gripper_fault": (lambda s: s.inject(L.F_GRIPPER_FAULT, 0x0E), "gripper"),
+}
+
+
+@pytest.mark.parametrize("fault", sorted(FAULTS))
+def test_each_fault_is_a_protective_stop_within_one_decision(fault):
+    inject, cause = FAULTS[fault]
+    station, status, t, injected = run_until(inject=inject, at=0.5, until=1.2)
+    from forcerft_drake.stations.impedance import StopCause
+
+    assert status[STATUS_PROTECTIVE_STOP] == 1
+    assert StopCause.NAMES[int(status[STATUS_STOP_CAUSE])] == cause, station.faults
+    latched = [f for f in station.faults if f["latched"]][0]
+    # Detected within one decision (100 ms) of the injection, in simulated and wall time;
+    # the gripper's Modbus timeout (loopback: 0.5 s) and the stand-in's connection timeout
+    # (0.1 s) come on top of it.
+    allowance = 0.1 + {"gripper_timeout": 0.5 + 0.05, "robot_connection": 0.1}.get(fault, 0.0)
+    assert latched["t"] - injected["t"] <= allowance + 1e-6
+    assert latched["wall"] - injected["wall"] <= allowance + 0.05
+
+
+def test_stale_camera_frames_hold_the_decision_then_stop():
+    station, status, t, injected = run_until(
+        inject=lambda s: s.inject(L.F_CAMERA_FREEZE, 1), at=0.5, until=2.5)
+    from forcerft_drake.stations.impedance import StopCause
+
+    assert StopCause.NAMES[int(status[STATUS_STOP_CAUSE])] == "camera_stale"
+    latched = [f for f in station.faults if f["latched"]][0]
+    # The last frame is up to one render period (0.1 s) older than the freeze; it is stale
+    # 200 ms after it was rendered, and the stop follows 1 s of stale frames.
+    assert 1.2 - 0.1 - 0.02 <= latched["t"] - injected["t"] <= 1.2 + 0.1
+
+
+def test_a_vanished_operator_device_stops_the_cell(monkeypatch):
+    calls = {"n": 0}
+
+    class Vanishing(RecordedReports):
+        def __call__(self):
+            calls["n"] += 1
+            if calls["n"] > 5:
+                raise OSError("device disconnected")
+            return super().__call__()
+
+    from forcerft_drake import episode
+
+    monkeypatch.setattr(episode, "open_operator_device",
+                        lambda section: Vanishing([(np.zeros(6), (0, 0))]))
+    station, status, t, _ = run_until({"controller": "force_prior",
+                                       "operator.kind": "spacemouse"}, until=1.5,
+                                      controller="force_prior")
+    from forcerft_drake.stations.impedance import StopCause
+
+    assert StopCause.NAMES[int(status[STATUS_STOP_CAUSE])] == "operator_device"
+
+
+def test_a_fault_closes_the_record_with_its_cause(tmp_path):
+    """R20/R29: the MCAP of a faulted episode is complete, ends in protective_stop with the
+    cause, and carries the decision-loop timing; the episode failed."""
+    from forcerft_drake.records import read_episode
+
+    holder = {}
+    scenario = load_scenario(LOOPBACK, {"controller": "force_prior"})
+    task = make_task("plug_insertion")
+    task.time_limit = 2.0
+
+    def progress(t):
+        if t >= 0.9 and "done" not in holder:
+            holder["station"].inject(L.F_FT_PAUSE, 0.5)
+            holder["done"] = True
+
+    result, bundle = run_episode(
+        scenario, 0, task=task, record_path=tmp_path / "episode.mcap", progress=progress,
+        add_systems=lambda builder, station, controller: holder.setdefault("station",
+                                                                            station))
+    assert not result.success and result.protective_stop
+    assert result.stop_cause == "ft_timeout"
+    assert result.timing["decisions"] >= 9
+    path = tmp_path / "episode.mcap"
+    assert path.is_file() and not (tmp_path / "episode.mcap.part").exists()
+    record = read_episode(path)
+    assert record.outcome["terminal"] == "protective_stop"
+    assert record.outcome["stop_cause"] == "ft_timeout"
+    assert "timing" in record.metadata
+    assert json.loads(record.metadata["timing"]["decisions"]) >= 9
+    assert len(record.decisions) >= 5
