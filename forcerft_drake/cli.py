@@ -25,6 +25,7 @@ overrides a key). commands:
   evaluate  run many seeded episodes of a scenario and count successes (R29)
   collect-demos  record scripted-expert demonstrations as a LeRobotDataset v3
   train-prior    supervised fine-tuning of the force prior or the SmolVLA-SFT baseline (R7)
+  check-dataset  check that a LeRobotDataset has what the force prior needs (one line a problem)
   online         human-in-the-loop residual RL with an operator in the loop (R18-R27, R30)
   reproduce      the paper's whole protocol (Table I, Table II, curves) with a report
   render-corpus      render the station's randomized scenes for backbone pretraining
@@ -57,6 +58,10 @@ def _preflight(scenario, devices: bool = True) -> None:
     written, so that a bad checkpoint or an absent device is one line and no output."""
     from forcerft_drake.scenario import PRIOR_CONTROLLERS
 
+    if devices:
+        from forcerft_drake.episode import check_station_devices
+
+        check_station_devices(scenario)
     if scenario.controller not in PRIOR_CONTROLLERS:
         return
     from forcerft_drake.episode import (
@@ -67,7 +72,7 @@ def _preflight(scenario, devices: bool = True) -> None:
     from forcerft_drake.tasks import make_task
 
     load_checked_prior(make_task(scenario.task), scenario.controller, scenario.station,
-                       scenario.prior.checkpoint)
+                       scenario.prior.checkpoint, scenario.prior.server)
     load_scenario_actor(scenario)
     if devices:
         check_operator_device(scenario.operator)
@@ -225,6 +230,21 @@ def cmd_train_prior(args) -> int:
     print(f"trained the {kind} on {summary['frames']} frames: final loss "
           f"{summary['final_loss_mean_last_500']:.4f}, median update "
           f"{1000 * summary['update_time_median_s']:.0f} ms; wrote {args.out}")
+    return 0
+
+
+def cmd_check_dataset(args) -> int:
+    from forcerft_drake.prior.dataset_check import check_dataset
+
+    problems, summary = check_dataset(Path(args.dataset))
+    for problem in problems:
+        print(f"forcerft: error: {args.dataset}: {problem}", file=sys.stderr)
+    if problems:
+        return 2
+    cameras = ", ".join(f"{name} {h}x{w}" for name, (h, w) in summary["cameras"].items())
+    print(f"{args.dataset}: ok for the force prior: {summary['episodes']} episode(s), "
+          f"{summary['frames']} frames at {summary['fps']} fps, cameras {cameras}, "
+          f"task {summary['tasks'][0]!r}")
     return 0
 
 
@@ -477,6 +497,16 @@ def build_parser() -> argparse.ArgumentParser:
                        "like every parameter)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(func=cmd_train_prior)
+
+    check = sub.add_parser(
+        "check-dataset", help="check a LeRobotDataset against what the force prior needs",
+        description="Check a LeRobotDataset v3 (one of collect-demos, or a recording of your "
+        "own) for the features the force prior trains on (docs/prior.md, 'Datasets for the "
+        "prior'): both cameras, observation.state, observation.wrench, action, 30 fps, an "
+        "instruction, finite values in plausible units. One line per problem and exit code "
+        "2; nothing is written.")
+    check.add_argument("dataset", help="dataset directory (with meta/info.json)")
+    check.set_defaults(func=cmd_check_dataset)
 
     online = sub.add_parser(
         "online", help="online residual RL with an operator in the loop (R18-R27)",

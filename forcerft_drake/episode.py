@@ -43,6 +43,8 @@ class EpisodeResult:
     timed_out: bool
     wall_time: float
     reset_needed: bool = False  # object lost outside its goal (see LOST_OFFSET)
+    stop_detail: str = ""  # what tripped a hardware station's protective stop
+    timing: dict = field(default_factory=dict)  # a paced (hardware) run's decision loop
     takeovers: int = 0  # by the scripted operator; success by R29 needs none
     final_task_state: dict = field(default_factory=dict)
     initial_state: dict = field(default_factory=dict)
@@ -57,19 +59,58 @@ class EpisodeResult:
         return data
 
 
-def load_checked_prior(task: Task, kind: str, config: StationConfig, prior_path=None):
+def make_station(scenario, task: Task, init: InitialState, meshcat=None):
+    """The scenario's station: SimStation, or the HardwareStation of ``station.kind:
+    hardware`` (issue 12: the same ports, so the same controller diagram runs on both)."""
+    config = scenario.station
+    if getattr(config, "kind", "sim") == "hardware":
+        from forcerft_drake.stations.hardware_station import HardwareStation
+
+        return HardwareStation(task, init, config, config.hardware, config.loopback,
+                               meshcat)
+    return SimStation(task, init, config, meshcat)
+
+
+class SimReferee:
+    """The episode's privileged outcome reads (R28, R29) on a SimStation's plant; a
+    HardwareStation brings its own (``station.referee``)."""
+
+    def __init__(self, task: Task, station):
+        self.task, self.station = task, station
+
+    def after_advance(self, context) -> None:
+        self.task.after_advance(self.station, context)
+
+    def task_state(self, context) -> dict:
+        return self.task.task_state(self.station, context)
+
+    def is_success(self, state: dict) -> bool:
+        return self.task.is_success(state)
+
+    def grasp_offset(self, context):
+        return self.task.grasp_offset(self.station, context)
+
+
+def referee_of(task: Task, station):
+    return station.referee(task) if hasattr(station, "referee") else SimReferee(task, station)
+
+
+def load_checked_prior(task: Task, kind: str, config: StationConfig, prior_path=None,
+                       server: str | None = None):
     """The prior checkpoint of a ``kind`` controller, checked against the task and station
-    (ForceRFTError otherwise; the loaded prior is cached per process)."""
+    (ForceRFTError otherwise; the loaded prior is cached per process). With ``server``
+    (HOST:PORT, scenario key prior.server) the chunks come from that policy server."""
     from forcerft_drake.controller import resolve_prior
+    from forcerft_drake.prior.remote import connect_prior
     from forcerft_drake.prior.runtime import load_prior
 
     if not config.cameras:
         raise ForceRFTError(f"the {kind} controller needs the cameras (station.cameras: true)")
     checkpoint = resolve_prior(task.name, kind, prior_path)
-    prior = load_prior(str(checkpoint))
+    prior = connect_prior(str(checkpoint), server) if server else load_prior(str(checkpoint))
     if prior.uses_force != (kind == "force_prior"):
-        raise ForceRFTError(f"{checkpoint} is a {prior.policy.config.type} checkpoint, not a "
-                            f"{kind} prior")
+        kind_found = "force_smolvla" if prior.uses_force else "smolvla"
+        raise ForceRFTError(f"{checkpoint} is a {kind_found} checkpoint, not a {kind} prior")
     if prior.image_size != (config.camera_height, config.camera_width):
         raise ForceRFTError(f"{checkpoint} expects {prior.image_size} images, the station "
                             f"renders {(config.camera_height, config.camera_width)}")
@@ -88,6 +129,23 @@ def open_operator_device(section):
     if not sys.stdin.isatty():
         raise ForceRFTError("the keyboard operator needs a terminal (stdin is not a TTY)")
     return Keyboard()
+
+
+def check_station_devices(scenario) -> None:
+    """A real cell's devices, opened and closed before any output exists: a wrong address
+    or an absent device is one line and nothing is written (issue 12). The loopback's
+    fakes are the package's own and start with the episode."""
+    config = scenario.station
+    if getattr(config, "kind", "sim") != "hardware" or config.loopback:
+        return
+    from forcerft_drake.tasks import make_task
+
+    task = make_task(scenario.task)
+    station = make_station(scenario, task, task.sample_initial_state(scenario.seed))
+    try:
+        station.connect()
+    finally:
+        station.close()
 
 
 def check_operator_device(section) -> None:
@@ -232,12 +290,16 @@ def build_episode(scenario, seed: int, *, task: Task | None = None,
     config = scenario.station
     kind = scenario.controller
     builder = DiagramBuilder()
-    station = builder.AddSystem(SimStation(task, init, config, meshcat))
+    station = builder.AddSystem(make_station(scenario, task, init, meshcat))
     bundle = EpisodeBundle(None, station, None, task, init, scenario)
     if kind in PRIOR_CONTROLLERS:
-        bundle.prior = load_checked_prior(task, kind, config, scenario.prior.checkpoint)
+        bundle.prior = load_checked_prior(task, kind, config, scenario.prior.checkpoint,
+                                          scenario.prior.server)
         actor = actor or load_scenario_actor(scenario)
         bundle.operator = make_operator(scenario.operator, task, init, devices)
+        if hasattr(station, "watch") and hasattr(bundle.operator, "device_alive"):
+            # Without the human's device no takeover is possible: the cell stops (issue 12).
+            station.watch("the operator's device", bundle.operator.device_alive)
         network = None
         if actor is not None:  # ForceRFT: the residual actor on the prior (R13-R17)
             from forcerft_drake.actions import residual_bound
@@ -295,19 +357,23 @@ def advance_until_done(simulator, task: Task, station, init: InitialState, on_ch
     context = simulator.get_mutable_context()
     station_context = station.GetMyContextFromRoot(context)
     status_port = station.GetOutputPort("command_status")
+    referee = referee_of(task, station)
     offset0 = task.initial_grasp_offset(init)
     at_rest_since = None
     t = 0.0
     while t < task.time_limit - 1e-9:
         t = min(t + CHECK_PERIOD, task.time_limit)
         simulator.AdvanceTo(t)
-        task.after_advance(station, context)
+        referee.after_advance(context)
         status = status_port.Eval(station_context)
         if status[STATUS_PROTECTIVE_STOP] > 0.5:
             return False, True, False, False
-        if task.is_success(task.task_state(station, context)):
+        if referee.is_success(referee.task_state(context)):
             return True, False, False, False
-        offset, speed = task.grasp_offset(station, context)
+        offset, speed = referee.grasp_offset(context)
+        if offset is None:  # a real cell cannot see its grasp
+            speed = np.inf
+            offset = offset0
         if np.linalg.norm(offset - offset0) > LOST_OFFSET and speed < LOST_SPEED:
             at_rest_since = t if at_rest_since is None else at_rest_since
             if t - at_rest_since >= LOST_TIME - 1e-9:
@@ -327,12 +393,32 @@ def run_episode(scenario, seed: int, *, task: Task | None = None, meshcat=None,
     to an MCAP episode record. ``progress(t)`` is called at every outcome check."""
     bundle = build_episode(scenario, seed, task=task, meshcat=meshcat,
                            record_path=record_path, actor=actor, add_systems=add_systems)
-    task, station, init = bundle.task, bundle.station, bundle.init
+    station = bundle.station
     if bundle.prior is not None:
         bundle.prior.reset(seed)
     simulator = Simulator(bundle.diagram)
     context = simulator.get_mutable_context()
+    try:
+        return _run(simulator, context, bundle, scenario, seed, progress)
+    except BaseException as error:
+        # A hardware station's drivers turn faults into protective stops; anything else
+        # still leaves the record readable up to here, closed with its cause (issue 12).
+        if bundle.recorder is not None and not getattr(bundle.recorder, "_finished", True):
+            bundle.recorder.finish(float(context.get_time()), {
+                "detector_success": None, "operator_success": False, "terminal": "error",
+                "details": {"error": f"{type(error).__name__}: {error}"}, "detector": {}})
+        raise
+    finally:
+        if hasattr(station, "close"):
+            station.close()
+
+
+def _run(simulator, context, bundle: EpisodeBundle, scenario, seed: int, progress):
+    task, station, init = bundle.task, bundle.station, bundle.init
     station.set_initial_state(context)
+    paced = getattr(station, "realtime", False)
+    if paced:  # the real cell runs in wall-clock time (issue 12)
+        simulator.set_target_realtime_rate(1.0)
     if station.visualizer is not None:
         station.visualizer.StartRecording()
     wall_start = time.perf_counter()
@@ -351,6 +437,7 @@ def run_episode(scenario, seed: int, *, task: Task | None = None, meshcat=None,
         station.visualizer.StopRecording()
         station.visualizer.PublishRecording()
     status = status_port.Eval(station_context)
+    referee = referee_of(task, station)
     if bundle.recorder is not None:
         terminal = ("success" if success else "protective_stop" if stopped
                     else "reset" if lost else "timeout")
@@ -363,10 +450,16 @@ def run_episode(scenario, seed: int, *, task: Task | None = None, meshcat=None,
                 detector_context)[0] > 0.5)
             if hasattr(bundle.detector, "state"):  # what it based its verdict on
                 seen = bundle.detector.state(detector_context)
-        bundle.recorder.finish(float(context.get_time()), {
-            "detector_success": detector, "operator_success": bool(success),
-            "terminal": terminal, "details": task.task_state(station, context),
-            "detector": seen})
+        outcome = {"detector_success": detector, "operator_success": bool(success),
+                   "terminal": terminal, "details": referee.task_state(context),
+                   "detector": seen}
+        if stopped:
+            outcome["stop_cause"] = StopCause.NAMES[int(status[STATUS_STOP_CAUSE])]
+        if paced:
+            outcome["timing"] = timing = station.timing()
+            if hasattr(bundle.recorder, "add_metadata"):
+                bundle.recorder.add_metadata("timing", timing)
+        bundle.recorder.finish(float(context.get_time()), outcome)
     takeovers = 0
     if bundle.operator is not None:
         takeovers = bundle.operator.takeovers(bundle.operator.GetMyContextFromRoot(context))
@@ -375,6 +468,8 @@ def run_episode(scenario, seed: int, *, task: Task | None = None, meshcat=None,
         duration=float(context.get_time()), protective_stop=stopped,
         stop_cause=StopCause.NAMES[int(status[STATUS_STOP_CAUSE])],
         timed_out=not (success or stopped or lost), wall_time=wall, reset_needed=lost,
-        takeovers=takeovers,
-        final_task_state=task.task_state(station, context), initial_state=init.to_dict())
+        takeovers=takeovers, final_task_state=referee.task_state(context),
+        initial_state=init.to_dict(),
+        stop_detail=station.stop_detail() if hasattr(station, "stop_detail") else "",
+        timing=station.timing() if paced else {})
     return result, bundle

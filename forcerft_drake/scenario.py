@@ -9,7 +9,8 @@ default. Sections:
 - ``controller``: expert | nominal | idle | force_prior | smolvla_sft;
 - ``seed``: the initial-state seed of ``forcerft run`` and ``draw``;
 - ``station``: ``kind: sim`` (the simulated FR3 station) and its settings (time step,
-  cameras, the impedance controller and its protective stop);
+  cameras, the impedance controller and its protective stop), or ``kind: hardware`` (the
+  real cell; ``loopback: true`` against the shipped fakes) with ``hardware``'s devices;
 - ``prior``: the prior's checkpoint (default: the shipped one of the task and controller)
   and its simulated inference latency;
 - ``actor``: an online checkpoint whose residual actor runs on the force prior (ForceRFT);
@@ -38,6 +39,7 @@ from pathlib import Path
 import yaml
 
 from forcerft_drake.errors import ForceRFTError
+from forcerft_drake.stations.hardware_config import HardwareConfig
 from forcerft_drake.stations.sim_station import StationConfig
 from forcerft_drake.systems.safety_filter import SafetyLimits
 
@@ -47,22 +49,36 @@ PRIOR_CONTROLLERS = ("force_prior", "smolvla_sft")
 SCRIPTED_CONTROLLERS = ("expert", "nominal", "idle")
 ALL_CONTROLLERS = (*SCRIPTED_CONTROLLERS, *PRIOR_CONTROLLERS)
 OPERATORS = ("none", "scripted", "spacemouse", "keyboard")
-STATION_KINDS = ("sim",)  # "hardware" arrives with the HardwareStation
+STATION_KINDS = ("sim", "hardware")
 VARIANTS = ("forcerft", "residual-imitation", "no-dw", "no-wrist")  # = rl.checkpoints'
 DIAGRAMS = Path(__file__).resolve().parents[1] / "diagrams"
 
 
 @dataclass
+class HardwareSection(HardwareConfig):
+    """``station.hardware``: the real cell's addresses, frames, tool load and watchdog
+    limits (stations/hardware_config.py; issue 12)."""
+
+
+@dataclass
 class StationSection(StationConfig):
-    """``station``: which station, and that kind's settings (the simulated one's now)."""
+    """``station``: which station, and its settings. ``kind: hardware`` is the real cell
+    (stations/hardware_station.py) with ``hardware``'s devices; ``loopback: true`` runs its
+    drivers against the shipped fakes, whose world is a SimStation with the settings
+    above (R4, R29: the same acceptance and stop rules on both)."""
 
     kind: str = "sim"
+    loopback: bool = False
+    hardware: HardwareSection = field(default_factory=HardwareSection)
 
 
 @dataclass
 class PriorSection:
     checkpoint: str | None = None  # default: models/priors/<task>/<controller>
     latency: float = 0.05  # s of simulated chunk inference time (= controller.DEFAULT_LATENCY)
+    # HOST:PORT of a policy server (python -m lerobot_policy_force_smolvla.policy_server) that
+    # computes the chunks instead of this process; the checkpoint's JSON files are read here.
+    server: str | None = None
 
 
 @dataclass
@@ -260,6 +276,11 @@ def validate(s: Scenario) -> None:
     _one_of("controller", s.controller, ALL_CONTROLLERS)
     station = s.station
     _one_of("station.kind", station.kind, STATION_KINDS)
+    if station.kind == "hardware":
+        _validate_hardware(station)
+    elif station.loopback:
+        raise ForceRFTError("station.loopback: only a hardware station has a loopback "
+                            "rehearsal (station.kind: hardware)")
     if not 0 < station.time_step <= 0.005:
         raise ForceRFTError(f"station.time_step: must be in (0, 0.005] s, got "
                             f"{station.time_step}")
@@ -308,6 +329,37 @@ def validate(s: Scenario) -> None:
         _positive(f"online.{key}", getattr(online, key), strict=key != "imitation_updates")
     _positive("evaluation.episodes", s.evaluation.episodes)
     _positive("evaluation.jobs", s.evaluation.jobs)
+
+
+def _validate_hardware(station) -> None:
+    hw = station.hardware
+    for key in ("collision_force", "collision_torque", "loop_period",
+                "ft_timeout",
+                "ft_force_range", "ft_torque_range", "tool_mass", "gripper_timeout",
+                "gripper_poll_period", "camera_max_age", "camera_stale_stop",
+                "loopback_camera_fps", "loopback_start_timeout"):
+        _positive(f"station.hardware.{key}", getattr(hw, key))
+    if not 1 <= hw.ft_port <= 65535:
+        raise ForceRFTError(f"station.hardware.ft_port: must be 1..65535, got {hw.ft_port}")
+    if not 1 <= hw.ft_speed_ms <= 255:
+        raise ForceRFTError("station.hardware.ft_speed_ms: must be 1..255 ms between samples")
+    if not 0 <= hw.ft_filter <= 6:
+        raise ForceRFTError("station.hardware.ft_filter: must be 0..6 (0 none, 1 500 Hz ... "
+                            "6 1.5 Hz)")
+    for key in ("gripper_speed", "gripper_force"):
+        if not 0 <= getattr(hw, key) <= 255:
+            raise ForceRFTError(f"station.hardware.{key}: must be a byte, 0..255")
+    for key, size in (("ee_to_tcp", 6), ("sensor_in_tcp", 6), ("tool_com", 3)):
+        if len(getattr(hw, key)) != size:
+            raise ForceRFTError(f"station.hardware.{key}: must be {size} numbers")
+    if not station.loopback:
+        for key in ("robot_host", "ft_host", "gripper_port"):
+            if not getattr(hw, key).strip():
+                raise ForceRFTError(f"station.hardware.{key}: required on a real cell")
+        if station.cameras and not (hw.camera_ext_serial and hw.camera_wrist_serial):
+            raise ForceRFTError("station.hardware.camera_ext_serial: both cameras' serial "
+                                "numbers are required on a real cell with station.cameras "
+                                "(or station.cameras: false)")
 
 
 def _box(key: str, lower, upper) -> None:

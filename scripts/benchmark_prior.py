@@ -1,15 +1,19 @@
 """Prior benchmarks (issue 3): chunk latency of each shipped prior and the SFT update time.
 
     .venv/bin/python scripts/benchmark_prior.py [--chunks 30] [--updates 40] \
-        [--dataset runs/demos/plug_insertion] [--backbone DIR [--freeze-vision]]
+        [--dataset runs/demos/plug_insertion] [--backbone DIR [--freeze-vision]] [--server]
 
 With one torch thread: the median wall time of one 50 x 7 chunk (10 Euler steps, R7) from a
 real station observation, for every checkpoint under models/priors/; the median time of one
 batch-4 SFT update (data assembly, forward, backward, AdamW) when a dataset is given; and the
 full-training wall times the shipped checkpoints recorded. With ``--backbone`` it times
 untrained priors on that backbone instead (latency does not depend on the weights), and the
-update with it (``--freeze-vision``: lerobot's frozen vision encoder). Prints the 1-minute
-load average too: on two shared cores, other processes inflate every figure.
+update with it (``--freeze-vision``: lerobot's frozen vision encoder). With ``--server`` each
+shipped prior's chunk is also timed through lerobot's async policy server on loopback (a
+subprocess: ``python -m lerobot_policy_force_smolvla.policy_server``, one torch thread, no
+pacing), as the MotionPrior's client (``prior.remote``) sees it: send, infer, receive. Prints
+the 1-minute load average too: on two shared cores, other processes inflate every figure (and
+the server shares them with the client here).
 """
 
 from __future__ import annotations
@@ -17,7 +21,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import socket
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -54,6 +62,53 @@ def chunk_latency(checkpoint: Path, chunks: int) -> float:
         prior(obs)
         times.append(time.perf_counter() - tick)
     return statistics.median(times)
+
+
+def start_server() -> tuple[subprocess.Popen, str, Path]:
+    """A policy server subprocess on a free loopback port; its log goes to a temporary file."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    workdir = Path(tempfile.mkdtemp(prefix="policy_server_"))  # lerobot writes logs/ there
+    log = open(workdir / "server.log", "w")  # the server writes it as long as it runs
+    server = subprocess.Popen(
+        [sys.executable, "-m", "lerobot_policy_force_smolvla.policy_server",
+         "--host=127.0.0.1", f"--port={port}", "--inference_latency=0"],
+        cwd=workdir, env={**os.environ, "OMP_NUM_THREADS": "1"}, stdout=log,
+        stderr=subprocess.STDOUT)
+    return server, f"127.0.0.1:{port}", workdir
+
+
+def server_chunk_latency(checkpoint: Path, chunks: int, address: str) -> tuple[float, ...]:
+    """Chunks in process and through the server, alternated so that both see the same load
+    of the shared cores: the medians of each and of the paired differences (s). The first
+    connection waits up to a minute for the server to come up."""
+    from forcerft_drake.errors import ForceRFTError
+    from forcerft_drake.prior.remote import RemotePriorPolicy
+    from forcerft_drake.prior.runtime import PriorPolicy
+
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            remote = RemotePriorPolicy(checkpoint, address)
+            break
+        except ForceRFTError as error:
+            if "UNAVAILABLE" not in str(error) or time.monotonic() > deadline:
+                raise
+            time.sleep(1.0)
+    local = PriorPolicy(checkpoint)
+    obs = observation(remote.stats.task)
+    remote(obs), local(obs)  # warm-up
+    served, in_process = [], []
+    for _ in range(chunks):
+        remote(obs)
+        served.append(remote.last_round_trip_s)
+        tick = time.perf_counter()
+        local(obs)
+        in_process.append(time.perf_counter() - tick)
+    remote.close()
+    return (statistics.median(in_process), statistics.median(served),
+            statistics.median(b - a for a, b in zip(in_process, served, strict=True)))
 
 
 def fresh_chunk_latency(backbone: str, use_force: bool, chunks: int) -> float:
@@ -113,6 +168,8 @@ def main() -> None:
                         "the shipped checkpoints (e.g. models/smolvlm2_station)")
     parser.add_argument("--freeze-vision", action="store_true",
                         help="update timing with the vision encoder frozen")
+    parser.add_argument("--server", action="store_true",
+                        help="also time the chunks through a loopback policy server")
     args = parser.parse_args()
     torch.set_num_threads(1)
     print(f"load average (1 min) at start: {os.getloadavg()[0]:.2f}")
@@ -121,9 +178,15 @@ def main() -> None:
             name = "force_prior" if use_force else "smolvla_sft"
             latency = fresh_chunk_latency(args.backbone, use_force, args.chunks)
             print(f"{args.backbone} {name}: chunk {1000 * latency:.1f} ms")
+    server, address, workdir = start_server() if args.server else (None, None, None)
     for checkpoint in ([] if args.backbone else sorted(PRIORS_DIR.glob("*/*/config.json"))):
         path = checkpoint.parent
         latency = chunk_latency(path, args.chunks)
+        if server is not None:
+            local, remote, added = server_chunk_latency(path, args.chunks, address)
+            print(f"{path.parent.name:15s} {path.name:12s} chunk in process {1000 * local:6.1f}"
+                  f" ms, through the policy server {1000 * remote:6.1f} ms, added (paired) "
+                  f"{1000 * added:+.1f} ms")
         info = json.loads((path / "forcerft_prior.json").read_text()).get("training", {})
         wall = info.get("wall_time_s", info.get("wall_time_this_run_s", float("nan")))
         size = (path / "model.safetensors").stat().st_size / 1e6
@@ -131,6 +194,10 @@ def main() -> None:
               f"checkpoint {size:.1f} MB  training {wall:.0f}"
               f" s  median update {1000 * info.get('update_time_median_s', float('nan')):.0f}"
               " ms (as trained)")
+    if server is not None:
+        server.terminate()
+        server.wait(10)
+        print(f"policy server log: {workdir / 'server.log'}")
     if args.dataset:
         for use_force in (True, False):
             name = "force_prior" if use_force else "smolvla_sft"

@@ -35,12 +35,15 @@ if [ ! -x .venv/bin/python ] || ! python_ok .venv/bin/python; then
 fi
 
 stamp=.venv/.forcerft-installed
-want=$(sha256sum pyproject.toml | cut -d' ' -f1)
+# The second project only carries the name lerobot's plugin discovery looks for
+# (plugins/lerobot_policy_force_smolvla/pyproject.toml).
+plugin=plugins/lerobot_policy_force_smolvla
+want=$(cat pyproject.toml "$plugin/pyproject.toml" | sha256sum | cut -d' ' -f1)
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   echo "setup: installing forcerft_drake[dev] into .venv (first time: several minutes)" >&2
   log=.venv/install.log
   if ! { .venv/bin/python -m pip install --upgrade pip &&
-         .venv/bin/python -m pip install -e '.[dev]'; } > "$log" 2>&1; then
+         .venv/bin/python -m pip install -e '.[dev]' -e "$plugin"; } > "$log" 2>&1; then
     tail -n 30 "$log" >&2
     echo "setup: pip install failed; full log in $log" >&2
     exit 1

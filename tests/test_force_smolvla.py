@@ -81,8 +81,10 @@ def test_r6_force_smolvla_is_registered_with_lerobot():
 
 
 def test_r2_r8_configs_features_and_backbone_path():
-    """R2/R3: IDENTITY normalization (batches come normalized); R8: the baseline is plain
-    SmolVLA without the wrench; the backbone is stored relative to the repository."""
+    """R2/R3: the normalization map says what the saved pipelines do (state and action
+    MEAN_STD, images IDENTITY: lerobot's SmolVLA default, which lerobot-train --resume hands
+    back to them); R8: the baseline is plain SmolVLA without the wrench; the backbone is
+    stored relative to the repository."""
     force, plain = make_prior_config(True), make_prior_config(False)
     assert type(plain) is SmolVLAConfig and type(force) is ForceSmolVLAConfig
     assert WRENCH_KEY not in plain.input_features
@@ -91,7 +93,9 @@ def test_r2_r8_configs_features_and_backbone_path():
     for config in (force, plain):
         assert set(config.image_features) == set(IMAGE_KEYS)
         assert tuple(config.action_feature.shape) == (7,)
-        assert set(config.normalization_mapping.values()) == {NormalizationMode.IDENTITY}
+        assert dict(config.normalization_mapping) == {
+            "VISUAL": NormalizationMode.IDENTITY, "STATE": NormalizationMode.MEAN_STD,
+            "ACTION": NormalizationMode.MEAN_STD}
         assert config.vlm_model_name == TINY_BACKBONE
         assert config.num_vlm_layers == 4 and tuple(config.resize_imgs_with_padding) == (64, 64)
         assert not config.train_expert_only and not config.freeze_vision_encoder

@@ -18,6 +18,10 @@ from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
 from forcerft_drake.prior import processor_steps  # noqa: F401
 
 WRENCH_KEY = "observation.wrench"
+# The attribute of a config on which a prior's frozen statistics (demo_data.PriorStats) wait for
+# the policy's save_pretrained, which writes them as forcerft_prior.json (R2, R3): set by the
+# processor factory hook under lerobot-train and by from_pretrained of a forcerft checkpoint.
+PRIOR_STATS_ATTRIBUTE = "_forcerft_prior_stats"
 
 
 @PreTrainedConfig.register_subclass("force_smolvla")
@@ -44,6 +48,12 @@ class ForceSmolVLAConfig(SmolVLAConfig):
     force_gate_init: float = 0.0
     route_balance_weight: float = 0.01
     route_z_weight: float = 0.001
+    # A plain lerobot SmolVLA checkpoint (a directory or a hub id such as lerobot/smolvla_base)
+    # whose network settings and weights a fresh policy starts from, the force modules fresh with
+    # the gate closed (prior/init_from.py); so ``lerobot-train --policy.type=force_smolvla
+    # --policy.init_from=lerobot/smolvla_base`` fine-tunes the force prior from it. Loading a
+    # checkpoint of this type does not read it again.
+    init_from: str | None = None
 
     def __post_init__(self):
         super().__post_init__()

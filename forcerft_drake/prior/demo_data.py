@@ -136,6 +136,27 @@ def open_demos(path: str | Path):
                             f"{str(error).splitlines()[0] if str(error) else ''})") from None
 
 
+DEMO_SUMMARY_FILE = "forcerft_demos.json"  # = demos.DEMO_SUMMARY (a test keeps them equal)
+
+
+def dataset_task(path: str | Path) -> str:
+    """The task a dataset demonstrates: its ``forcerft_demos.json`` (collect-demos writes it),
+    else the dataset's ``robot_type``."""
+    path = Path(path)
+    task = json.loads((path / "meta" / "info.json").read_text()).get("robot_type", "")
+    summary = path / DEMO_SUMMARY_FILE
+    if summary.is_file():
+        task = json.loads(summary.read_text()).get("task", task)
+    return task
+
+
+def dataset_statistics(path: str | Path) -> PriorStats:
+    """The frozen statistics of a prior trained on the dataset at ``path`` (R2, R3), from its
+    numeric columns alone (no video is decoded): what ``forcerft train-prior`` freezes, and
+    what ``lerobot-train`` normalizes with (``processor_force_smolvla``)."""
+    return DemoChunks(open_demos(path), decode_images=False).statistics(dataset_task(path))
+
+
 class DemoChunks:
     """All frames of a demonstration dataset in memory, served as 50-step chunks."""
 

@@ -13,7 +13,7 @@ import json
 from collections.abc import Iterator
 from pathlib import Path
 
-from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
+from lerobot.configs import FeatureType, PolicyFeature, PreTrainedConfig
 from lerobot.policies.smolvla import SmolVLAConfig, SmolVLAPolicy
 from safetensors.torch import load_model
 
@@ -21,7 +21,7 @@ from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.prior.backbone import TINY_BACKBONE, backbone_geometry, resolve_backbone
 from forcerft_drake.prior.configuration_force_smolvla import WRENCH_KEY, ForceSmolVLAConfig
 from forcerft_drake.prior.demo_data import ACTION_KEY, IMAGE_KEYS, STATE_KEY
-from forcerft_drake.prior.modeling_force_smolvla import ForceSmolVLAPolicy
+from forcerft_drake.prior.modeling_force_smolvla import ForceSmolVLAPolicy, loading_checkpoint
 
 STATE_DIM, WRENCH_DIM, ACTION_DIM = 7, 6, 7  # R1, R3
 POLICY_CLASSES = {"smolvla": SmolVLAPolicy, "force_smolvla": ForceSmolVLAPolicy}
@@ -33,13 +33,16 @@ def make_prior_config(use_force: bool, backbone: str = TINY_BACKBONE, image_size
                       **overrides) -> SmolVLAConfig:
     """The prior's config: ForceSmolVLAConfig (``use_force``) or plain SmolVLAConfig (R8).
 
-    Every feature type is normalized with IDENTITY, as the batches arrive normalized with the
-    frozen demonstration statistics (R2, R3). ``backbone`` is stored as given (a repository-
-    relative directory or a hub id). A local backbone without weights (the tiny one) is built
-    at random, so everything trains, vision encoder included; a hub backbone keeps SmolVLA's
-    defaults for a pretrained VLM (weights loaded, action expert trained, VLM frozen). Optimizer
-    presets follow R7 (AdamW, peak lr 1e-4, 500 warm-up updates, cosine decay to 2.5e-6 over
-    10,000 updates). ``overrides`` are further SmolVLAConfig / ForceSmolVLAConfig fields.
+    The normalization map is lerobot's SmolVLA default (state, wrench and action MEAN_STD,
+    images IDENTITY): what the checkpoint's pipelines do with the frozen demonstration
+    statistics (R2, R3), and what ``lerobot-train --resume`` hands those pipelines back. The
+    model never reads it; ``prepare_batch``'s batches arrive normalized. ``backbone`` is stored
+    as given (a repository-relative directory or a hub id). A local backbone without weights
+    (the tiny one) is built at random, so everything trains, vision encoder included; a hub
+    backbone keeps SmolVLA's defaults for a pretrained VLM (weights loaded, action expert
+    trained, VLM frozen). Optimizer presets follow R7 (AdamW, peak lr 1e-4, 500 warm-up
+    updates, cosine decay to 2.5e-6 over 10,000 updates). ``overrides`` are further
+    SmolVLAConfig / ForceSmolVLAConfig fields.
     """
     input_features = {key: PolicyFeature(FeatureType.VISUAL, (3, image_size, image_size))
                       for key in IMAGE_KEYS}
@@ -53,7 +56,6 @@ def make_prior_config(use_force: bool, backbone: str = TINY_BACKBONE, image_size
         chunk_size=chunk_size,
         n_action_steps=n_action_steps,
         num_steps=num_steps,
-        normalization_mapping={kind.value: NormalizationMode.IDENTITY for kind in FeatureType},
         # Instructions are short (the tasks' take 7 tokens with the newline); a fixed length
         # keeps the prefix at 2 x 16 image + 16 language + 1 state tokens.
         tokenizer_max_length=16,
@@ -169,7 +171,7 @@ def load_policy(directory: str | Path, expected_action_dim: int = ACTION_DIM) ->
                             f"({expected_action_dim},)")
     if not weights.is_file():
         raise ForceRFTError(f"policy weights not found: {weights}")
-    with _resolved_backbone(config):
+    with _resolved_backbone(config), loading_checkpoint():
         try:
             policy = POLICY_CLASSES[policy_type](config)
         except ValueError as error:  # features the policy cannot take (validate_features)

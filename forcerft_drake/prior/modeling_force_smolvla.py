@@ -30,10 +30,12 @@ averages the squared error over the first ``action_dim`` coordinates (not the pa
 
 from __future__ import annotations
 
+import contextvars
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from itertools import chain
+from pathlib import Path
 
 import torch
 import torch.nn.functional as F  # noqa: N812
@@ -43,7 +45,25 @@ from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy, VLAFlowMatc
 from lerobot.utils.import_utils import require_package
 from torch import Tensor, nn
 
-from forcerft_drake.prior.configuration_force_smolvla import WRENCH_KEY, ForceSmolVLAConfig
+from forcerft_drake.prior.configuration_force_smolvla import (
+    PRIOR_STATS_ATTRIBUTE,
+    WRENCH_KEY,
+    ForceSmolVLAConfig,
+)
+
+# True while a policy is built only to receive a checkpoint's weights: ``init_from`` is not
+# applied then (those weights replace the source's, and the source may be out of reach).
+_LOADING_CHECKPOINT = contextvars.ContextVar("forcerft_loading_checkpoint", default=False)
+
+
+@contextmanager
+def loading_checkpoint() -> Iterator[None]:
+    """Build policies whose weights a checkpoint supplies next (``factory.load_policy``)."""
+    token = _LOADING_CHECKPOINT.set(True)
+    try:
+        yield
+    finally:
+        _LOADING_CHECKPOINT.reset(token)
 
 
 def _attend(query: Tensor, key: Tensor, value: Tensor, key_mask: Tensor, heads: int) -> Tensor:
@@ -330,12 +350,49 @@ class ForceSmolVLAPolicy(SmolVLAPolicy):
         # model would build (and, for a pretrained backbone, load) the VLM twice. This is the
         # same initialization with ForceFlowMatching in its place.
         require_package("transformers", extra="smolvla")
+        source = None
+        if getattr(config, "init_from", None) and not _LOADING_CHECKPOINT.get():
+            from forcerft_drake.prior.smolvla_source import adopt_source_settings
+
+            source = adopt_source_settings(config)  # before the network is built from it
         PreTrainedPolicy.__init__(self, config)
         config.validate_features()
         self.config = config
         self.init_rtc_processor()
         self.model = ForceFlowMatching(config, rtc_processor=self.rtc_processor)
         self.reset()
+        if source is not None:
+            from forcerft_drake.prior.smolvla_source import load_source_weights
+
+            load_source_weights(self, source, config.init_from)
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, *args, **kwargs):
+        """lerobot's loading, without ``init_from``; a forcerft checkpoint's frozen statistics
+        (forcerft_prior.json) go with the config, so that saving it again (``lerobot-train
+        --resume``) keeps them beside the weights."""
+        with loading_checkpoint():
+            policy = super().from_pretrained(pretrained_name_or_path, *args, **kwargs)
+        from forcerft_drake.prior.demo_data import STATS_FILE, PriorStats
+
+        directory = Path(str(pretrained_name_or_path))
+        if (directory / STATS_FILE).is_file() and not hasattr(policy.config,
+                                                               PRIOR_STATS_ATTRIBUTE):
+            setattr(policy.config, PRIOR_STATS_ATTRIBUTE, PriorStats.load(directory))
+        return policy
+
+    def _save_pretrained(self, save_directory: Path, state_dict=None) -> None:
+        """lerobot's files, plus forcerft_prior.json where the config carries frozen statistics
+        and the directory has none yet (``forcerft train-prior`` writes its own first, with its
+        training summary), so a ``lerobot-train`` checkpoint is one ``forcerft run --prior``
+        accepts (R2, R3)."""
+        super()._save_pretrained(save_directory, state_dict=state_dict)
+        from forcerft_drake.prior.demo_data import STATS_FILE
+
+        stats = getattr(self.config, PRIOR_STATS_ATTRIBUTE, None)
+        if stats is not None and not (Path(save_directory) / STATS_FILE).exists():
+            stats.save(Path(save_directory), {"use_force": True,
+                                              "training": {"trainer": "lerobot-train"}})
 
     def prepare_wrench(self, batch: dict[str, Tensor]) -> Tensor:
         """The batch's wrench as (B, wrench_dim) float32 (the last observation step if stacked)."""

@@ -5,14 +5,15 @@ pre-processor does after normalization, without its pipeline machinery. The task
 newline (``NewLineTaskProcessorStep``) and is tokenized with the backbone's tokenizer,
 right-padded as ``pad_language_to`` says to ``tokenizer_max_length``
 (``TokenizerProcessorStep``). State, wrench and actions arrive normalized with the frozen
-demonstration statistics ``PriorStats`` (R2, R3), which is why the prior's configs map every
-feature type to IDENTITY.
+demonstration statistics ``PriorStats`` (R2, R3); the model itself never normalizes.
 
 Each checkpoint also carries those statistics as lerobot's own pipelines
 (``policy_preprocessor.json``, ``policy_postprocessor.json`` and their state files, written by
 ``save_prior_processors``), so lerobot alone turns a raw observation into the runtime's chunk:
 
-- pre: rename (none), batch dim (the wrench's too, ``processor_steps``), the wrap-safe state
+- pre: rename (none), batch dim (the wrench's too, ``processor_steps``), a training batch's
+  absolute action chunk relative to its state (R3, ``processor_steps.RelativeActionStep``; no
+  action, as at inference: nothing), the wrap-safe state
   input (only where ``PriorStats.orientation`` is "tool_down",
   ``processor_steps.ToolDownStateProcessorStep``), newline, tokenizer, mean/std of state, wrench
   and relative action with the floored stds (``NormalizerProcessorStep`` with its own norm map
@@ -25,7 +26,10 @@ Each checkpoint also carries those statistics as lerobot's own pipelines
 
 ``make_force_smolvla_pre_post_processors`` is the hook by which lerobot's
 ``make_pre_post_processors`` finds pipelines for policy type ``force_smolvla``; it builds the same
-pipelines as the saved ones.
+pipelines as the saved ones. Under ``lerobot-train`` it gets the dataset's raw ``meta.stats``
+(absolute actions, raw roll) and the dataset itself (``make_policy`` leaves its metadata on the
+config): it then freezes the prior's statistics from the dataset exactly as ``forcerft
+train-prior`` does (``demo_data.dataset_statistics``), so both trainers normalize alike (R2, R3).
 """
 
 from __future__ import annotations
@@ -58,10 +62,15 @@ from lerobot.utils.constants import (
 
 from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.prior.backbone import resolve_backbone
-from forcerft_drake.prior.configuration_force_smolvla import WRENCH_KEY, ForceSmolVLAConfig
-from forcerft_drake.prior.demo_data import STATE_ORIENTATIONS, PriorStats
+from forcerft_drake.prior.configuration_force_smolvla import (
+    PRIOR_STATS_ATTRIBUTE,
+    WRENCH_KEY,
+    ForceSmolVLAConfig,
+)
+from forcerft_drake.prior.demo_data import STATE_ORIENTATIONS, PriorStats, dataset_statistics
 from forcerft_drake.prior.processor_steps import (
     AddBatchDimensionToKeysStep,
+    RelativeActionStep,
     ToolDownStateProcessorStep,
 )
 
@@ -145,8 +154,9 @@ def prepare_batch(policy, batch: dict) -> dict:
 
 PREPROCESSOR_FILE = f"{POLICY_PREPROCESSOR_DEFAULT_NAME}.json"
 POSTPROCESSOR_FILE = f"{POLICY_POSTPROCESSOR_DEFAULT_NAME}.json"
-# The configs keep IDENTITY for every feature (prepare_batch's inputs are normalized already);
-# the pipelines carry their own map, which is what lerobot's normalizer steps read.
+# The pipelines' own map, whatever the config says: the shipped priors' configs map every
+# feature to IDENTITY (older make_prior_config), new ones to lerobot's SmolVLA default, which
+# equals this map on the features a prior has.
 PRIOR_NORM_MAP = {kind: NormalizationMode.IDENTITY for kind in FeatureType} | {
     FeatureType.STATE: NormalizationMode.MEAN_STD, FeatureType.ACTION: NormalizationMode.MEAN_STD}
 
@@ -187,6 +197,7 @@ def make_prior_processors(config, stats: PriorStats | dict | None = None,
                    AddBatchDimensionProcessorStep()]
     if WRENCH_KEY in config.input_features:
         input_steps.append(AddBatchDimensionToKeysStep(keys=[WRENCH_KEY]))
+    input_steps.append(RelativeActionStep())  # before the state becomes the tool-down input
     if orientation == "tool_down":
         input_steps.append(ToolDownStateProcessorStep())
     elif orientation not in STATE_ORIENTATIONS:
@@ -210,11 +221,25 @@ def make_prior_processors(config, stats: PriorStats | dict | None = None,
     return make_policy_processor_pipelines(input_steps=input_steps, output_steps=output_steps)
 
 
-def make_force_smolvla_pre_post_processors(config: ForceSmolVLAConfig, dataset_stats=None):
-    """lerobot's factory hook for ``force_smolvla``: ``make_prior_processors``. The statistics
-    must be the prior's frozen ones (a ``PriorStats`` or ``lerobot_stats`` of one), not a
-    demonstration dataset's raw ``meta.stats`` (absolute actions, raw orientation); without a
-    ``PriorStats`` the state input is "tool_down", the one ``forcerft train-prior`` freezes."""
+def make_force_smolvla_pre_post_processors(config: ForceSmolVLAConfig, dataset_stats=None,
+                                           dataset_meta=None):
+    """lerobot's factory hook for ``force_smolvla``: ``make_prior_processors``.
+
+    The statistics are the prior's frozen ones: a ``PriorStats`` or ``lerobot_stats`` of one, or,
+    when the caller hands over a dataset (``dataset_meta``, or the metadata lerobot's
+    ``make_policy`` left on the config) and no statistics or that dataset's own raw
+    ``meta.stats`` (as ``lerobot-train`` does), the statistics frozen from that dataset as
+    ``forcerft train-prior`` freezes them (R2, R3). Those are also kept on the config, so that
+    the policy's checkpoints carry them as ``forcerft_prior.json``. Without a ``PriorStats`` the
+    state input is "tool_down", the one both trainers freeze."""
+    meta = dataset_meta if dataset_meta is not None else getattr(
+        config, "_runtime_dataset_meta", None)
+    root = getattr(meta, "root", None)
+    if root is not None and (dataset_stats is None
+                             or dataset_stats is getattr(meta, "stats", None)):
+        dataset_stats = dataset_statistics(root)
+        # As make_policy leaves the dataset's metadata on the config (_runtime_dataset_meta).
+        setattr(config, PRIOR_STATS_ATTRIBUTE, dataset_stats)
     return make_prior_processors(config, dataset_stats)
 
 

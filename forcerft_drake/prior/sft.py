@@ -10,7 +10,6 @@ previous or the new checkpoint, never half of one; ``resume`` continues from the
 
 from __future__ import annotations
 
-import json
 import math
 import shutil
 import time
@@ -23,7 +22,7 @@ import torch
 from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.outputs import CHECKPOINTS, publish_checkpoint, start_or_resume
 from forcerft_drake.prior.backbone import TINY_BACKBONE
-from forcerft_drake.prior.demo_data import DemoChunks, PriorStats, open_demos
+from forcerft_drake.prior.demo_data import DemoChunks, PriorStats, dataset_task, open_demos
 
 TRAINING_DIR = CHECKPOINTS
 STATE_FILE = "training_state.pt"
@@ -128,11 +127,7 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
     out = Path(out)
     checkpoint = start_or_resume(out, FINAL_MARKER, STATE_FILE, resume, "a trained prior")
     demos = DemoChunks(open_demos(dataset_dir))
-    task = json.loads((Path(dataset_dir) / "meta" / "info.json").read_text()).get(
-        "robot_type", "")
-    summary_path = Path(dataset_dir) / "forcerft_demos.json"
-    if summary_path.is_file():
-        task = json.loads(summary_path.read_text()).get("task", task)
+    task = dataset_task(dataset_dir)
     torch.manual_seed(config.seed)
     sampler = np.random.default_rng(config.seed)
     if checkpoint is None:

@@ -139,6 +139,10 @@ class SimStation(Diagram):
             self.visualizer = MeshcatVisualizer.AddToBuilder(
                 builder, scene_graph, meshcat,
                 MeshcatVisualizerParams(role=Role.kIllustration, publish_period=1 / 30))
+            # The replay opens on the work, the task's fixture seen from the table's far side
+            # and above (Meshcat's default frames the whole floor); replay.html keeps the view.
+            target = np.asarray(task.view_target(init), dtype=float)
+            meshcat.SetCameraPose(target + np.array([0.45, 0.3, 0.3]), target)
         builder.BuildInto(self)
         self.set_name("sim_station")
 

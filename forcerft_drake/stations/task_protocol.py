@@ -38,3 +38,6 @@ class StationTask(Protocol):
 
     def set_initial_state(self, station, context, init) -> None:
         """Set the task's objects in the root ``context`` (the station sets the robot)."""
+
+    def view_target(self, init) -> Sequence[float]:
+        """The point of the task's fixture (world frame, m) a viewer's camera looks at."""

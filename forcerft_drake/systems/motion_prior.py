@@ -5,7 +5,9 @@ requests at the model rate, takes the observation when it first sees a request (
 the chunk's t_ref, R9) and publishes the chunk at its first poll at or after
 t_ref + latency. The policy is any callable ``policy(observation) -> (H, 7)`` array of actions
 normalized relative to the observation's ``tcp_state`` (R3, R5); the force-conditioned SmolVLA
-plugs in here.
+plugs in here, either in this process (``prior.runtime.PriorPolicy``) or behind lerobot's async
+policy server, whose client is the same kind of callable (``prior.remote.RemotePriorPolicy``,
+scenario key ``prior.server``: HOST:PORT). This system imports neither: the episode hands it one.
 """
 
 from __future__ import annotations

@@ -94,6 +94,11 @@ class Task(ABC):
         return vector_to_pose(init.tcp_pose).inverse() @ np.asarray(
             init.objects[self.held_object][:3])
 
+    def view_target(self, init: InitialState) -> list[float]:
+        """Where a viewer looks (the replay's camera): the task's fixture; by default the
+        table below the TCP's start, which every task places within cm of its fixture."""
+        return [float(init.tcp_pose[0]), float(init.tcp_pose[1]), 0.0]
+
     def after_advance(self, station, context) -> None:
         """Called by the episode loop between simulator advances (root context): the place
         for changes a system may not make itself, such as removing wiped-off geometry."""

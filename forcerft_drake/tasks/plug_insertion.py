@@ -59,6 +59,10 @@ class PlugInsertion(Task):
                     "perceived": {"fixture": perceive_fixture(rng, entry),
                                   "grasp": perceive_grasp(rng, grasp)}})
 
+    def view_target(self, init: InitialState) -> list[float]:
+        x, y, _, _ = init.params["socket"]
+        return [x, y, init.params["entry_z"]]  # the hole's mouth
+
     def add_scene(self, plant, init: InitialState) -> None:
         parser = Parser(plant)
         socket = parser.AddModels(str(object_path("socket")))[0]

@@ -60,6 +60,10 @@ class RingOnPeg(Task):
                     "perceived": {"fixture": perceive_fixture(rng, entry),
                                   "grasp": perceive_grasp(rng, grasp)}})
 
+    def view_target(self, init: InitialState) -> list[float]:
+        x, y, _ = init.params["peg"]
+        return [x, y, init.params["entry_z"]]  # the peg's top
+
     def add_scene(self, plant, init: InitialState) -> None:
         parser = Parser(plant)
         peg = parser.AddModels(str(object_path("peg")))[0]

@@ -59,6 +59,9 @@ class Wiping(Task):
             objects={"eraser": held_object_pose(tcp, grasp, ERASER[2] / 2)},
             params={"board": board, "strokes": strokes, "grasp": grasp})
 
+    def view_target(self, init: InitialState) -> list[float]:
+        return [float(v) for v in init.params["board"]]  # the board's centre
+
     def add_scene(self, plant, init: InitialState) -> dict:
         parser = Parser(plant)
         board = parser.AddModels(str(object_path("whiteboard")))[0]
