@@ -220,6 +220,9 @@ class RayExecutor:
             raise ForceRFTError("--ray needs Ray: pip install 'forcerft_drake[ray]'") from None
         self._ray = ray
         env = {"env_vars": {"OMP_NUM_THREADS": "1"}}
+        # Ray gives its raylet 30 s to register; on a loaded 2-core machine that is not
+        # always enough.
+        os.environ.setdefault("RAY_raylet_start_wait_time_s", "120")
         try:
             if address == "local":
                 ray.init(num_cpus=cpus, include_dashboard=False, runtime_env=env,
