@@ -116,7 +116,11 @@ def test_server_uses_the_wrench(server):
     local.reset(3)
     local_loud = local(pushed)
     assert np.abs(local_quiet - local_loud).max() > 100 * TOL  # the shipped gate is open
-    assert np.abs(loud - local_loud).max() < TOL and np.abs(quiet - local_quiet).max() < TOL
+    # The server normalizes in float32 (lerobot's statistics), the runtime in float64; a
+    # 15 N push is many wrench stds, and the 10 Euler steps carry its rounding into the chunk
+    # (2.3e-5 measured on the station-backbone prior), so this comparison allows 1e-4.
+    assert np.abs(loud - local_loud).max() < 10 * TOL
+    assert np.abs(quiet - local_quiet).max() < TOL
     raw_keys = set(servicer.last_processed_obs.get_observation())
     assert {"fx", "tz", NOISE_KEY, "ext", "wrist", "task"} <= raw_keys
     assert set(servicer.policy.config.input_features) == {*IMAGE_KEYS, STATE_KEY, WRENCH_KEY}
