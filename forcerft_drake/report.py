@@ -160,8 +160,8 @@ def write_report(out: Path, config, done: dict, failed: dict[str, str] | None = 
             lines.append(f"- {task}: not all methods evaluated yet.")
             continue
         held = all(a > b for a, b in zip(counts, counts[1:], strict=False))
-        order = " > ".join(f"{LABELS[m]} {c}" for m, c in zip(reversed(methods), counts,
-                                                             strict=True))
+        order = (" > " if held else ", ").join(
+            f"{LABELS[m]} {c}" for m, c in zip(reversed(methods), counts, strict=True))
         lines.append(f"- {task}: {'holds' if held else 'does **not** hold'} ({order}).")
 
     # Table II
