@@ -145,10 +145,15 @@ def test_a_real_cell_with_an_absent_robot_fails_before_writing(tmp_path, capsys)
 
 # -- on the loopback cell -------------------------------------------------------------------
 def run_until(scenario_overrides=None, inject=None, at=0.5, until=1.6, operator=None,
-              controller="expert"):
+              controller="expert", ft_timeout=0.25):
     """A short paced loopback episode; ``inject(station)`` at ``at`` s. Returns the
-    station, the status and the stop time."""
-    overrides = {"controller": controller, **(scenario_overrides or {})}
+    station, the status and the stop time.
+
+    The cell's fake sensor streams from another process: on a loaded 2-core machine it can
+    miss the hardware default's 20 ms. A test whose fault is not the F/T timeout widens it
+    (``ft_timeout``), so that only the fault under test can latch first."""
+    overrides = {"controller": controller, "station.hardware.ft_timeout": ft_timeout,
+                 **(scenario_overrides or {})}
     scenario = load_scenario(LOOPBACK, overrides)
     task = make_task("plug_insertion")
     task.time_limit = until
@@ -214,7 +219,8 @@ FAULTS = {
 @pytest.mark.parametrize("fault", sorted(FAULTS))
 def test_each_fault_is_a_protective_stop_within_one_decision(fault):
     inject, cause = FAULTS[fault]
-    station, status, t, injected = run_until(inject=inject, at=0.5, until=1.2)
+    station, status, t, injected = run_until(
+        inject=inject, at=0.5, until=1.2, ft_timeout=0.02 if fault == "ft_pause" else 0.25)
     from forcerft_drake.stations.impedance import StopCause
 
     assert status[STATUS_PROTECTIVE_STOP] == 1
