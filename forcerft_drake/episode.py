@@ -96,7 +96,7 @@ def referee_of(task: Task, station):
 
 
 def load_checked_prior(task: Task, kind: str, config: StationConfig, prior_path=None,
-                       server: str | None = None):
+                       server: str | None = None, noise_scale: float = 1.0):
     """The prior checkpoint of a ``kind`` controller, checked against the task and station
     (ForceRFTError otherwise; the loaded prior is cached per process). With ``server``
     (HOST:PORT, scenario key prior.server) the chunks come from that policy server."""
@@ -107,7 +107,8 @@ def load_checked_prior(task: Task, kind: str, config: StationConfig, prior_path=
     if not config.cameras:
         raise ForceRFTError(f"the {kind} controller needs the cameras (station.cameras: true)")
     checkpoint = resolve_prior(task.name, kind, prior_path)
-    prior = connect_prior(str(checkpoint), server) if server else load_prior(str(checkpoint))
+    prior = (connect_prior(str(checkpoint), server, noise_scale) if server
+             else load_prior(str(checkpoint), noise_scale))
     if prior.uses_force != (kind == "force_prior"):
         kind_found = "force_smolvla" if prior.uses_force else "smolvla"
         raise ForceRFTError(f"{checkpoint} is a {kind_found} checkpoint, not a {kind} prior")
@@ -294,7 +295,7 @@ def build_episode(scenario, seed: int, *, task: Task | None = None,
     bundle = EpisodeBundle(None, station, None, task, init, scenario)
     if kind in PRIOR_CONTROLLERS:
         bundle.prior = load_checked_prior(task, kind, config, scenario.prior.checkpoint,
-                                          scenario.prior.server)
+                                          scenario.prior.server, scenario.prior.noise_scale)
         actor = actor or load_scenario_actor(scenario)
         bundle.operator = make_operator(scenario.operator, task, init, devices)
         if hasattr(station, "watch") and hasattr(bundle.operator, "device_alive"):

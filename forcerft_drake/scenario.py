@@ -79,6 +79,9 @@ class PriorSection:
     # HOST:PORT of a policy server (python -m lerobot_policy_force_smolvla.policy_server) that
     # computes the chunks instead of this process; the checkpoint's JSON files are read here.
     server: str | None = None
+    # The flow-matching decoder's initial noise is N(0, noise_scale^2 I): 1 is SmolVLA's
+    # sampler; 0 decodes the flow's deterministic path (a deviation, docs/prior.md).
+    noise_scale: float = 1.0
 
 
 @dataclass
@@ -299,6 +302,8 @@ def validate(s: Scenario) -> None:
     _box("station.impedance.workspace", impedance.workspace_lower, impedance.workspace_upper)
     if not 0 <= s.prior.latency <= 1.0:
         raise ForceRFTError(f"prior.latency: must be in [0, 1] s, got {s.prior.latency}")
+    if not 0 <= s.prior.noise_scale <= 1.0:
+        raise ForceRFTError(f"prior.noise_scale: must be in [0, 1], got {s.prior.noise_scale}")
     if s.prior.checkpoint is not None and s.controller not in PRIOR_CONTROLLERS:
         raise ForceRFTError(f"prior.checkpoint: only the {' and '.join(PRIOR_CONTROLLERS)} "
                             f"controllers use a prior, not {s.controller}")

@@ -67,6 +67,7 @@ def test_missing_scenario_file(tmp_path, capsys):
     (["--set", "station.bogus=1"], "station.bogus: unknown key"),
     (["--set", "nothing"], "expected KEY=VALUE"),
     (["--set", "seed.x=1"], "seed.x: seed is not a section"),
+    (["--set", "prior.noise_scale=2"], "prior.noise_scale: must be in [0, 1], got 2"),
     (["--controller", "expert", "--operator", "scripted"], "takes over from a prior"),
 ])
 def test_bad_overrides_are_one_line_errors(tmp_path, capsys, argv, message):

@@ -44,3 +44,33 @@ def test_shipped_prior_loads_and_decodes(task_name, kind, tmp_path, monkeypatch)
     chunk = prior(observation)
     assert chunk.shape == (50, 7) and np.all(np.isfinite(chunk))
     assert os.path.commonpath([PRIORS_DIR, path]) == str(PRIORS_DIR)
+
+
+def test_noise_scale_one_is_smolvla_and_zero_is_the_deterministic_path():
+    """prior.noise_scale (R7's sampler, docs/prior.md): 1 draws SmolVLA's own noise, so the
+    chunk is bit-identical to the unscaled prior; 0 starts from x_1 = 0, the same chunk for
+    every seed; a scale in between lies between them."""
+    from forcerft_drake.prior.runtime import PriorPolicy
+
+    task = make_task("plug_insertion")
+    path = default_prior("plug_insertion", "force_prior")
+    station = SimStation(task, task.sample_initial_state(1000), StationConfig())
+    context = station.CreateDefaultContext()
+    station.set_initial_state(context)
+    observation = {
+        "tcp_state": np.array(station.GetOutputPort("tcp_state").Eval(context)),
+        "wrench": np.zeros(6), "instruction": task.instruction,
+        "images": {name: np.array(station.GetOutputPort(name).Eval(context).data)
+                   for name in ("camera_ext", "camera_wrist")}}
+
+    def chunk(prior, seed):
+        prior.reset(seed)
+        return prior(observation)
+
+    plain, one, zero = PriorPolicy(path), PriorPolicy(path, 1.0), PriorPolicy(path, 0.0)
+    np.testing.assert_array_equal(chunk(plain, 3), chunk(one, 3))
+    assert not np.array_equal(chunk(plain, 3), chunk(plain, 4))
+    np.testing.assert_array_equal(chunk(zero, 3), chunk(zero, 4))
+    half = PriorPolicy(path, 0.5)
+    spread = np.abs(chunk(half, 3) - chunk(zero, 3)).max()
+    assert 0 < spread < np.abs(chunk(plain, 3) - chunk(zero, 3)).max()

@@ -112,7 +112,8 @@ class RemotePriorPolicy:
     ``runtime.PriorPolicy``: ``checkpoint``, ``stats``, ``uses_force``, ``image_size``,
     ``reset(seed)``. ``last_round_trip_s``: the wall time of the newest chunk's two calls."""
 
-    def __init__(self, checkpoint: str | Path, address: str, device: str = "cpu"):
+    def __init__(self, checkpoint: str | Path, address: str, device: str = "cpu",
+                 noise_scale: float = 1.0):
         import grpc
         from lerobot.async_inference.helpers import RemotePolicyConfig
         from lerobot.transport import services_pb2, services_pb2_grpc
@@ -120,6 +121,7 @@ class RemotePriorPolicy:
 
         self.checkpoint = Path(checkpoint)
         self.address = address
+        self.noise_scale = float(noise_scale)  # as PriorPolicy's (scenario prior.noise_scale)
         parse_address(address)
         self.stats = PriorStats.load(self.checkpoint)
         self.config = json.loads((self.checkpoint / "config.json").read_text())
@@ -159,6 +161,7 @@ class RemotePriorPolicy:
 
         # The draw SmolVLA's sample_noise makes in process (torch.normal, float32).
         noise = torch.normal(mean=0.0, std=1.0, size=self.noise_shape, dtype=torch.float32)
+        noise = noise * self.noise_scale
         raw = raw_observation(observation, self.stats.instruction, noise.numpy())
         self._timestep += 1
         timed = TimedObservation(timestamp=time.time(), timestep=self._timestep, observation=raw,
@@ -184,7 +187,7 @@ class RemotePriorPolicy:
 
 
 @functools.cache
-def connect_prior(checkpoint: str, address: str) -> RemotePriorPolicy:
-    """One connection per checkpoint, server and process (episodes of an evaluation share it;
-    the server answers one client at a time)."""
-    return RemotePriorPolicy(checkpoint, address)
+def connect_prior(checkpoint: str, address: str, noise_scale: float = 1.0) -> RemotePriorPolicy:
+    """One connection per checkpoint, server, noise scale and process (episodes of an
+    evaluation share it; the server answers one client at a time)."""
+    return RemotePriorPolicy(checkpoint, address, noise_scale=noise_scale)

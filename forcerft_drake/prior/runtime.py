@@ -21,12 +21,17 @@ CAMERA_KEYS = dict(zip(("camera_ext", "camera_wrist"), IMAGE_KEYS, strict=True))
 class PriorPolicy:
     """``policy(observation) -> (50, 7)`` actions normalized relative to the observation's
     state (R3, R5): normalizes state and wrench with the frozen statistics (R2), runs the
-    flow-matching decoder (10 Euler steps, R7) and returns the first 7 action coordinates."""
+    flow-matching decoder (10 Euler steps, R7) and returns the first 7 action coordinates.
 
-    def __init__(self, checkpoint: str | Path):
+    ``noise_scale`` scales the decoder's initial noise x_1 ~ N(0, I) (scenario key
+    ``prior.noise_scale``). 1 is SmolVLA's sampler and draws the very same noise; 0 starts
+    every chunk from x_1 = 0, the flow's deterministic path (a deviation, docs/prior.md)."""
+
+    def __init__(self, checkpoint: str | Path, noise_scale: float = 1.0):
         from forcerft_drake.prior.factory import load_policy
 
         self.checkpoint = Path(checkpoint)
+        self.noise_scale = float(noise_scale)
         self.stats = PriorStats.load(self.checkpoint)
         self.policy = load_policy(self.checkpoint)
         self.uses_force = self.policy.config.type == "force_smolvla"
@@ -54,11 +59,24 @@ class PriorPolicy:
 
         with torch.inference_mode():
             chunk = self.policy.predict_action_chunk(
-                prepare_batch(self.policy, self.raw_batch(observation)))
+                prepare_batch(self.policy, self.raw_batch(observation)),
+                noise=scaled_noise(self.noise_scale, self.policy.config.chunk_size,
+                                   self.policy.config.max_action_dim))
         return chunk[0, :, :7].double().numpy()
 
 
+def scaled_noise(scale: float, chunk_size: int, max_action_dim: int) -> torch.Tensor | None:
+    """The decoder's initial noise for ``noise_scale``: None (SmolVLA draws it, unchanged) at
+    1, otherwise the same draw scaled, so that every scale consumes the same random stream."""
+    if scale == 1.0:
+        return None
+    noise = torch.normal(mean=0.0, std=1.0, size=(1, chunk_size, max_action_dim),
+                         dtype=torch.float32)
+    return noise * scale
+
+
 @functools.cache
-def load_prior(checkpoint: str) -> PriorPolicy:
-    """One loaded prior per checkpoint and process (episodes of an evaluation share it)."""
-    return PriorPolicy(checkpoint)
+def load_prior(checkpoint: str, noise_scale: float = 1.0) -> PriorPolicy:
+    """One loaded prior per checkpoint, noise scale and process (episodes of an evaluation
+    share it)."""
+    return PriorPolicy(checkpoint, noise_scale)
