@@ -204,7 +204,7 @@ def cmd_collect_demos(args) -> int:
             bar.update(len(summary.seeds_kept) - bar.n)
 
         summary = collect_demos(scenario, args.episodes, Path(args.out), args.first_seed,
-                                args.max_attempts, progress)
+                                args.max_attempts, progress, args.fixture_error)
     print(f"{summary.task}: {len(summary.seeds_kept)} demonstrations from {summary.attempts} "
           f"attempts ({summary.frames} frames, {summary.wall_time:.0f} s); wrote {args.out}")
     return 0
@@ -466,6 +466,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="first initial-state seed (default 0; evaluation uses 1000+)")
     demos.add_argument("--max-attempts", type=int,
                        help="give up after this many episodes (default 3x --episodes)")
+    demos.add_argument("--fixture-error", type=float, metavar="M",
+                       help="the insertion expert's fixture perception error, m per axis "
+                       "(1 sigma; default the task's 0.0025)")
     demos.add_argument("--quiet", action="store_true", help="no progress bar")
     demos.set_defaults(func=cmd_collect_demos)
 

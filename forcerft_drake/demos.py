@@ -133,14 +133,25 @@ class DemoCollection:
 
 
 def collect_demos(scenario, episodes: int, out: Path, first_seed: int = 0,
-                  max_attempts: int | None = None, progress=None) -> DemoCollection:
+                  max_attempts: int | None = None, progress=None,
+                  fixture_error: float | None = None) -> DemoCollection:
     """Record ``episodes`` successful expert episodes of ``scenario``'s task on its station
-    (seeds first_seed, first_seed + 1, ...) into a new LeRobotDataset at ``out``."""
+    (seeds first_seed, first_seed + 1, ...) into a new LeRobotDataset at ``out``.
+
+    ``fixture_error`` (m, 1 sigma per axis) replaces the insertion expert's fixture
+    perception error (issue 2: 2.5 mm) for the demonstrator only: the scenes of each seed
+    stay the same, and evaluations keep the task's own error (docs/prior.md)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from forcerft_drake.tasks import make_task
 
     task = make_task(scenario.task)
+    if fixture_error is not None:
+        if not hasattr(task, "fixture_error"):
+            raise ForceRFTError(f"--fixture-error: {task.name}'s expert perceives no fixture")
+        if not 0 <= fixture_error <= 0.006:
+            raise ForceRFTError(f"--fixture-error: must be in [0, 0.006] m, got {fixture_error}")
+        task.fixture_error = float(fixture_error)
     config = scenario.station
     if not config.cameras:
         raise ForceRFTError("demonstrations need the cameras (station.cameras: true)")
@@ -185,6 +196,7 @@ def collect_demos(scenario, episodes: int, out: Path, first_seed: int = 0,
     dataset.finalize()
     summary.wall_time = time.perf_counter() - start
     record = {**summary.__dict__, "attempts": summary.attempts,
+              "fixture_error": getattr(task, "fixture_error", None),
               "station": {"time_step": config.time_step, "camera_width": config.camera_width,
                           "camera_height": config.camera_height}}
     (out / DEMO_SUMMARY).write_text(json.dumps(record, indent=2))

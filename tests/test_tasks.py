@@ -72,6 +72,23 @@ def test_perception_error_exceeds_clearance_often(name):
     assert np.mean(np.array(errors) > 0.001) > 0.5
 
 
+@pytest.mark.parametrize("name", ["plug_insertion", "ring_on_peg"])
+def test_a_more_precise_demonstrator_sees_the_same_scene(name):
+    """collect-demos --fixture-error: only the expert's estimate changes, by the ratio of
+    the errors (the clip at 6 mm aside); the scene and every other draw stay the seed's."""
+    plain, precise = make_task(name), make_task(name)
+    precise.fixture_error = 0.0005
+    for seed in range(20):
+        a, b = plain.sample_initial_state(seed), precise.sample_initial_state(seed)
+        seen_a, seen_b = a.params["perceived"].pop("fixture"), b.params["perceived"].pop("fixture")
+        assert json.dumps(a.to_dict()) == json.dumps(b.to_dict())
+        true = a.params.get("socket", a.params.get("peg"))
+        err_a, err_b = np.subtract(seen_a[:2], true[:2]), np.subtract(seen_b[:2], true[:2])
+        if np.all(np.abs(err_a) < 0.006 - 1e-9):
+            np.testing.assert_allclose(err_b, err_a * 0.2, atol=1e-12)
+        assert seen_a[3] == seen_b[3]
+
+
 def test_unknown_task_is_a_one_line_error():
     with pytest.raises(ForceRFTError, match="unknown task 'peg_in_hole'"):
         make_task("peg_in_hole")

@@ -46,9 +46,13 @@ def perceive_grasp(rng, grasp: dict) -> dict:
             "depth": grasp["depth"]}
 
 
-def perceive_fixture(rng, fixture: list[float], sigma_xy: float = 0.0025) -> list[float]:
+FIXTURE_ERROR = 0.0025  # m, 1 sigma per axis: several times the plug's 0.5 mm clearance
+
+
+def perceive_fixture(rng, fixture: list[float], sigma_xy: float = FIXTURE_ERROR) -> list[float]:
     """A camera-grade estimate of the opening: 2.5 mm (clipped at 6 mm) and 0.5 deg; several
-    times the clearance, so the first descent usually meets the rim."""
+    times the clearance, so the first descent usually meets the rim. Any ``sigma_xy`` makes
+    the same draws, so the rest of the initial state does not depend on it."""
     err = np.clip(rng.normal(0, sigma_xy, 2), -0.006, 0.006)
     return [fixture[0] + float(err[0]), fixture[1] + float(err[1]), fixture[2],
             fixture[3] + float(np.deg2rad(rng.normal(0, 0.5)))]

@@ -21,6 +21,7 @@ from forcerft_drake.tasks.base import (
     pose_in_fixture,
 )
 from forcerft_drake.tasks.insertion import (
+    FIXTURE_ERROR,
     InsertionController,
     add_held_object_probe,
     held_object_pose,
@@ -39,6 +40,9 @@ class PlugInsertion(Task):
     name = "plug_insertion"
     instruction = "insert the plug into the socket"
     time_limit = 60.0
+    # 1 sigma per axis of the scripted controllers' fixture estimate (perceive_fixture);
+    # collect-demos --fixture-error sets it for the demonstrator only.
+    fixture_error = FIXTURE_ERROR
     held_object = "plug"
 
     def sample_initial_state(self, seed: int) -> InitialState:
@@ -56,7 +60,7 @@ class PlugInsertion(Task):
             objects={"plug": held_object_pose(tcp, grasp, PLUG[2] / 2)},
             params={"socket": socket, "grasp": grasp, "entry_z": SOCKET_DEPTH,
                     "goal_depth_z": 0.0,
-                    "perceived": {"fixture": perceive_fixture(rng, entry),
+                    "perceived": {"fixture": perceive_fixture(rng, entry, self.fixture_error),
                                   "grasp": perceive_grasp(rng, grasp)}})
 
     def view_target(self, init: InitialState) -> list[float]:

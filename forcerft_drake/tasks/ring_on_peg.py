@@ -21,6 +21,7 @@ from forcerft_drake.tasks.base import (
     pose_in_fixture,
 )
 from forcerft_drake.tasks.insertion import (
+    FIXTURE_ERROR,
     InsertionController,
     add_held_object_probe,
     held_object_pose,
@@ -41,6 +42,9 @@ class RingOnPeg(Task):
     name = "ring_on_peg"
     instruction = "put the ring on the peg"
     time_limit = 60.0
+    # 1 sigma per axis of the scripted controllers' fixture estimate (perceive_fixture);
+    # collect-demos --fixture-error sets it for the demonstrator only.
+    fixture_error = FIXTURE_ERROR
     held_object = "ring"
 
     def sample_initial_state(self, seed: int) -> InitialState:
@@ -57,7 +61,7 @@ class RingOnPeg(Task):
             objects={"ring": held_object_pose(tcp, grasp, RING_HEIGHT / 2)},
             params={"peg": peg, "grasp": grasp, "entry_z": PEG_BASE_TOP + PEG_HEIGHT,
                     "goal_depth_z": PEG_BASE_TOP,
-                    "perceived": {"fixture": perceive_fixture(rng, entry),
+                    "perceived": {"fixture": perceive_fixture(rng, entry, self.fixture_error),
                                   "grasp": perceive_grasp(rng, grasp)}})
 
     def view_target(self, init: InitialState) -> list[float]:
