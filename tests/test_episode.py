@@ -19,11 +19,12 @@ class ShortRing(RingOnPeg):
 
 
 class RunAway(ScriptedController):
-    """Drives the TCP out of the workspace box, 1 cm per decision."""
+    """Drives the TCP out of the workspace box, 3 cm per decision: faster than the
+    reference's speed limit, so the stop comes in the fewest steps (issue 14)."""
 
     def decide(self, t, s, w, memory, context):
         target = np.array(s[:6])
-        target[1] += 0.01
+        target[1] += 0.03
         return target, self.init.gripper_command
 
 

@@ -58,26 +58,33 @@ def _config(**kw):
                         imitation_updates=5, checkpoint_every=40, **kw)
 
 
-def test_r27_schedule_in_the_loop(tmp_path):
-    run = OnlineRun(_config(), tmp_path / "run", STATS, SyntheticRunner())
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    """One uninterrupted run, shared by the module's tests: each of them compares against
+    it, and a run costs seconds (issue 14: the default suite's slowest tests)."""
+    run = OnlineRun(_config(), tmp_path_factory.mktemp("online") / "straight", STATS,
+                    SyntheticRunner())
     run.run()
+    return run
+
+
+def test_r27_schedule_in_the_loop(straight):
+    run = straight
     schedule = run.learner.schedule
     assert run.counters["episodes"] == 14 and run.replay.n_td == 14 * 110  # 90 + 20
     # Episodes 1-9 (< 1000 TD transitions): imitation only; then warm-up and cycles.
     assert run.counters["imitation_updates"] == 9 * 5
     assert schedule.warmup_done == WARMUP_UPDATES
     assert schedule.cycles_done == schedule.allowance(run.replay.n_td)
-    assert (tmp_path / "run" / METRICS).read_text().count("\n") == 14
-    assert (tmp_path / "run" / "checkpoints" / "latest").is_file()
-    weights, mask = load_actor(tmp_path / "run")  # what `forcerft evaluate --actor` runs
+    assert (run.out / METRICS).read_text().count("\n") == 14
+    assert (run.out / "checkpoints" / "latest").is_file()
+    weights, mask = load_actor(run.out)  # what `forcerft evaluate --actor` runs
     assert mask == "full"
     for key, value in run.learner.actor.state_dict().items():
         assert torch.equal(value, weights[key])
 
 
-def test_same_seed_same_weights_and_resume_after_a_crash(tmp_path):
-    straight = OnlineRun(_config(), tmp_path / "a", STATS, SyntheticRunner())
-    straight.run()
+def test_same_seed_same_weights_and_resume_after_a_crash(tmp_path, straight):
     again = OnlineRun(_config(), tmp_path / "b", STATS, SyntheticRunner())
     again.run()
     for key, value in straight.learner.actor.state_dict().items():
@@ -97,7 +104,7 @@ def test_same_seed_same_weights_and_resume_after_a_crash(tmp_path):
         assert torch.equal(value, resumed.learner.actor.state_dict()[key])
 
 
-def test_kill_9_then_resume_continues_from_the_last_checkpoint(tmp_path):
+def test_kill_9_then_resume_continues_from_the_last_checkpoint(tmp_path, straight):
     """Fault test (issue 5): SIGKILL a running process after its first checkpoint; --resume
     restores the checkpoint's counters and replay (the records it had, nothing written
     later) and ends with the weights of an uninterrupted run."""
@@ -133,8 +140,6 @@ def test_kill_9_then_resume_continues_from_the_last_checkpoint(tmp_path):
     assert not latest.read_text().startswith(".")
     resumed.run()
 
-    straight = OnlineRun(_config(), tmp_path / "straight", STATS, SyntheticRunner())
-    straight.run()
     assert resumed.counters["episodes"] == 14
     logged = [json.loads(line)["episode"] for line in (out / METRICS).read_text().splitlines()]
     assert logged == list(range(14))  # each episode once, those after the checkpoint redone
@@ -146,8 +151,12 @@ def test_kill_9_then_resume_continues_from_the_last_checkpoint(tmp_path):
 def test_one_process_per_run_directory(tmp_path):
     """A --resume while the run still goes on would interleave two writers' records and
     checkpoints: it is refused; the lock goes when the run ends."""
-    first = OnlineRun(_config(), tmp_path / "run", STATS, SyntheticRunner())
+    # A one-episode budget: the lock, not the learning, is under test.
+    config = OnlineConfig(task="plug_insertion", budget_minutes=12 / 60, imitation_updates=5,
+                          checkpoint_every=40)
+    first = OnlineRun(config, tmp_path / "run", STATS, SyntheticRunner())
     with pytest.raises(ForceRFTError, match="in use by another online run"):
-        OnlineRun(_config(), tmp_path / "run", STATS, SyntheticRunner(), resume=True)
+        OnlineRun(config, tmp_path / "run", STATS, SyntheticRunner(), resume=True)
     first.run()
-    OnlineRun(_config(), tmp_path / "run", STATS, SyntheticRunner(), resume=True)
+    assert first.counters["episodes"] == 1
+    OnlineRun(config, tmp_path / "run", STATS, SyntheticRunner(), resume=True)

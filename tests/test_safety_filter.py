@@ -64,9 +64,7 @@ def proposal(draw, previous):
     return previous + delta
 
 
-@settings(max_examples=3000, deadline=None)
-@given(st.data())
-def test_r4_no_unsafe_command_is_ever_accepted(data):
+def _no_unsafe_command(data):
     previous = data.draw(safe_previous())
     target = data.draw(proposal(previous))
     accepted, outcome, flags = filter_commands(target[:6], target[6], previous)
@@ -79,6 +77,21 @@ def test_r4_no_unsafe_command_is_ever_accepted(data):
         assert flags == 0 and np.array_equal(accepted[:6], target[:6])
         assert accepted[6] == np.clip(target[6], LIMITS.gripper_min, LIMITS.gripper_max)
     assert passes(target[:6], target[6], previous) == (flags == 0)
+
+
+# The same property twice: 500 examples in the default suite, 3000 under -m slow (issue 14;
+# scripts/benchmark_controller.py runs 10^6 adversarial proposals).
+@settings(max_examples=500, deadline=None)
+@given(st.data())
+def test_r4_no_unsafe_command_is_ever_accepted(data):
+    _no_unsafe_command(data)
+
+
+@pytest.mark.slow
+@settings(max_examples=3000, deadline=None)
+@given(st.data())
+def test_r4_no_unsafe_command_is_ever_accepted_3000_examples(data):
+    _no_unsafe_command(data)
 
 
 def test_r4_each_violation_gets_its_documented_action():

@@ -39,6 +39,11 @@ class WristForceTorqueSensor(LeafSystem):
             self._tool.append((int(body.index()), body.default_mass(),
                                body.default_com()))
         self._gravity = plant.gravity_field().gravity_vector()
+        # The tool's weight is constant: summed once, in the order the loop below used to.
+        total_mass = 0.0
+        for _, mass, _ in self._tool:
+            total_mass += mass
+        self._tool_mass, self._tool_weight = total_mass, total_mass * self._gravity
 
         self.DeclareAbstractInputPort("reaction_forces",
                                       AbstractValue.Make([SpatialForce()]))
@@ -46,11 +51,13 @@ class WristForceTorqueSensor(LeafSystem):
         self.DeclareVectorOutputPort("wrench", 6, self._calc_wrench)
 
     def _calc_wrench(self, context, output):
+        # Evaluated at every 2 ms step once the controller's WrenchFilter reads it, so each
+        # numpy call counts; the arithmetic and its order are unchanged (bit-identical).
         reactions = self.get_input_port(0).Eval(context)
         poses = self.get_input_port(1).Eval(context)
         F_jc = reactions[self._joint_index]
-        f_local = F_jc.translational()
-        if not np.any(f_local) and not np.any(F_jc.rotational()):
+        f_local, m_local = F_jc.translational(), F_jc.rotational()
+        if not f_local.any() and not m_local.any():
             output.SetFromVector(np.zeros(6))
             return
         X_W_jc = poses[self._child_index] @ self._X_child_jc
@@ -58,20 +65,19 @@ class WristForceTorqueSensor(LeafSystem):
         R = X_W_jc.rotation().matrix()
         # Joint force on the tool, moved to the TCP point.
         f_joint = R @ f_local
-        m_joint = R @ F_jc.rotational() + _cross(X_W_jc.translation() - p_tcp, f_joint)
+        m_joint = R @ m_local + _cross(X_W_jc.translation() - p_tcp, f_joint)
         # Gravity on the tool bodies (the configured tool load): the moment of all tool
         # weights is that of the total weight at the tool's centre of mass.
         mass_moment = np.zeros(3)  # sum of m_i p_com_i
-        total_mass = 0.0
         for index, mass, com in self._tool:
             mass_moment += mass * (poses[index] @ com)
-            total_mass += mass
-        f_grav = total_mass * self._gravity
-        m_grav = _cross(mass_moment - total_mass * p_tcp, self._gravity)
-        output.SetFromVector(np.concatenate([-f_joint - f_grav, -m_joint - m_grav]))
+        m_grav = _cross(mass_moment - self._tool_mass * p_tcp, self._gravity)
+        output.SetFromVector(np.concatenate([-f_joint - self._tool_weight, -m_joint - m_grav]))
 
 
 def _cross(a, b) -> np.ndarray:
-    """3-vector cross product; np.cross costs ~40 us a call, this runs every plant step."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
+    """3-vector cross product; np.cross costs ~40 us a call, and this runs every plant step.
+    On Python floats (the same IEEE products and differences as numpy's scalars)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])

@@ -7,6 +7,7 @@ the 10 Hz TCP target is accepted (R4), approached by a reference that moves at b
 """
 
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -99,6 +100,11 @@ class CartesianImpedanceController(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
 
     # -- helpers ----------------------------------------------------------------------------
+    # This loop runs at every 2 ms plant step, so it avoids numpy's per-call overhead on
+    # 3- to 7-vectors (np.any, np.clip and np.linalg.norm wrappers, list-to-array
+    # conversions) with operations that give the same bits: the station stays
+    # bit-identical (issue 14). Parameters are read at each step because the loopback cell
+    # changes the gains while it runs.
     def _measure(self, context):
         x = self._arm_state.Eval(context)
         fingers = self._finger_state.Eval(context)
@@ -107,11 +113,11 @@ class CartesianImpedanceController(LeafSystem):
 
     def _gripper_command(self, context, previous_width: float, stopped: bool) -> float:
         target = float(self._gripper_target.Eval(context)[0])
-        if stopped or not np.isfinite(target):
+        if stopped or not math.isfinite(target):
             return previous_width
-        target = float(np.clip(target, 0.0, 2 * MAX_HALF_WIDTH))
+        target = _clip(target, 0.0, 2 * MAX_HALF_WIDTH)
         step = self.params.max_gripper_speed * self.time_step
-        return previous_width + float(np.clip(target - previous_width, -step, step))
+        return previous_width + _clip(target - previous_width, -step, step)
 
     def _initialize(self, context, discrete_state):
         q, _, fingers = self._measure(context)
@@ -148,15 +154,17 @@ class CartesianImpedanceController(LeafSystem):
 
     def _check_protective_stop(self, context, q, p_tcp, counter) -> int:
         p = self.params
-        if np.any(p_tcp < p.workspace_lower) or np.any(p_tcp > p.workspace_upper):
+        position = p_tcp.tolist()
+        if (any(x < lo for x, lo in zip(position, p.workspace_lower, strict=True))
+                or any(x > hi for x, hi in zip(position, p.workspace_upper, strict=True))):
             return StopCause.WORKSPACE
-        if np.any(q < self._model.arm_q_lower) or np.any(q > self._model.arm_q_upper):
+        if (q < self._model.arm_q_lower).any() or (q > self._model.arm_q_upper).any():
             return StopCause.JOINT_LIMIT
         if counter % self._stop_check_every == 0:
             w = self._wrench.Eval(context)
-            if np.linalg.norm(w[:3]) > p.max_force:
+            if _norm(w[:3]) > p.max_force:
                 return StopCause.FORCE
-            if np.linalg.norm(w[3:]) > p.max_torque:
+            if _norm(w[3:]) > p.max_torque:
                 return StopCause.TORQUE
         return StopCause.NONE
 
@@ -181,7 +189,7 @@ class CartesianImpedanceController(LeafSystem):
 
         if not stopped:
             target = self._tcp_target.Eval(context)
-            if np.all(np.isfinite(target)):
+            if np.isfinite(target).all():
                 status[STATUS_ACCEPTED.start:STATUS_ACCEPTED.start + 6] = target
                 status[STATUS_REJECTED] = 0.0
             else:
@@ -206,14 +214,16 @@ class CartesianImpedanceController(LeafSystem):
             D, N = self._damping_and_nullspace(J)
             dynamics = np.concatenate([D.ravel(), N.ravel()])
         D, N = dynamics[:36].reshape(6, 6), dynamics[36:].reshape(7, 7)
-        stiffness = np.repeat([p.rotational_stiffness, p.translational_stiffness], 3)
+        kr, kt = p.rotational_stiffness, p.translational_stiffness
+        stiffness = np.array([kr, kr, kr, kt, kt, kt], dtype=float)
         e = np.concatenate([error[3:], error[:3]])
         F = stiffness * e - D @ twist
         tau = J.T @ F + self._model.gravity_torque()
         # Posture in the null space keeps the redundant elbow from drifting.
         k0 = p.nullspace_stiffness
-        tau += N @ (k0 * (Q_HOME - q) - 2 * np.sqrt(k0) * v)
-        tau = np.clip(tau, -self._model.arm_effort, self._model.arm_effort)
+        tau += N @ (k0 * (Q_HOME - q) - 2 * math.sqrt(k0) * v)
+        effort = self._model.arm_effort
+        tau = tau.clip(-effort, effort)
 
         quat = X_reference.rotation().ToQuaternion().wxyz()
         discrete_state.set_value(self._torque_index, tau)
@@ -224,13 +234,24 @@ class CartesianImpedanceController(LeafSystem):
         discrete_state.set_value(self._dynamics_index, dynamics)
 
 
+def _norm(x: np.ndarray) -> float:
+    """np.linalg.norm of a real vector is sqrt(x . x) (the same bits) at a tenth of its cost."""
+    return math.sqrt(x.dot(x))
+
+
+def _clip(x: float, lower: float, upper: float) -> float:
+    """np.clip of a float, the same comparisons in the same order (signed zeros included)."""
+    x = x if x > lower else lower
+    return x if x < upper else upper
+
+
 def _quat(wxyz):
     q = np.asarray(wxyz, dtype=float)
-    return Quaternion(q / np.linalg.norm(q))
+    return Quaternion(q / _norm(q))
 
 
 def _clip_norm(x: np.ndarray, limit: float) -> np.ndarray:
-    n = np.linalg.norm(x)
+    n = _norm(x)
     return x if n <= limit else x * (limit / n)
 
 
@@ -239,7 +260,7 @@ def _step_towards(X_from: RigidTransform, X_to: RigidTransform, max_step: float,
     err = pose_error(X_to, X_from)
     dp = _clip_norm(err[:3], max_step)
     dw = _clip_norm(err[3:], max_angle)
-    angle = np.linalg.norm(dw)
+    angle = _norm(dw)
     R = X_from.rotation()
     if angle > 1e-12:
         R = RotationMatrix(AngleAxis(angle, dw / angle)) @ R
