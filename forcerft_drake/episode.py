@@ -301,19 +301,24 @@ def build_episode(scenario, seed: int, *, task: Task | None = None,
         if hasattr(station, "watch") and hasattr(bundle.operator, "device_alive"):
             # Without the human's device no takeover is possible: the cell stops (issue 12).
             station.watch("the operator's device", bundle.operator.device_alive)
+            station.attach_operator(bundle.operator)  # annotation, reset prompt (R20, R29)
         network = None
         if actor is not None:  # ForceRFT: the residual actor on the prior (R13-R17)
             from forcerft_drake.actions import residual_bound
             from forcerft_drake.residual_policy import ResidualPolicyNet
 
             network = ResidualPolicyNet(residual_bound(bundle.prior.stats.action.std))
+        # A paced station runs the prior in a worker thread for its real latency (None).
+        latency = None if getattr(station, "realtime", False) else scenario.prior.latency
         controller = builder.AddSystem(ForceRFTController(
-            bundle.prior, init, config.time_step, scenario.prior.latency, network=network,
+            bundle.prior, init, config.time_step, latency, network=network,
             input_mask=actor.input_mask if actor else "full",
             image_size=(config.camera_width, config.camera_height), limits=scenario.limits,
             operator=bundle.operator))
         if actor is not None:
             controller.GetSubsystemByName("residual_actor").set_actor_weights(actor.weights)
+        if hasattr(station, "attach_prior"):  # stale frames are never queried (issue 12)
+            station.attach_prior(controller.GetSubsystemByName("motion_prior"))
         for name in ("camera_ext", "camera_wrist"):
             builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
         for name in ("held_object_pose", "ink"):  # the scripted operator's view
@@ -371,6 +376,8 @@ def advance_until_done(simulator, task: Task, station, init: InitialState, on_ch
             return False, True, False, False
         if referee.is_success(referee.task_state(context)):
             return True, False, False, False
+        if getattr(referee, "called_off", bool)():  # the operator annotated a failure
+            return False, False, True, False
         offset, speed = referee.grasp_offset(context)
         if offset is None:  # a real cell cannot see its grasp
             speed = np.inf
@@ -439,6 +446,8 @@ def _run(simulator, context, bundle: EpisodeBundle, scenario, seed: int, progres
         station.visualizer.PublishRecording()
     status = status_port.Eval(station_context)
     referee = referee_of(task, station)
+    if hasattr(referee, "final_success"):  # a real cell asks its operator (R20)
+        success = referee.final_success(success, stopped)
     if bundle.recorder is not None:
         terminal = ("success" if success else "protective_stop" if stopped
                     else "reset" if lost else "timeout")

@@ -7,15 +7,17 @@
    loopback's devices process, over its pseudo-terminal null modem: latencies, and how
    many exceed the default 0.1 s timeout.
 3. ``jitter``: the 10 Hz decision loop of a paced loopback episode (plug insertion, the
-   ``--controller``, default nominal, which stays in contact on the rim until the limit;
-   ``--seconds`` long): lateness of each decision tick behind the wall clock,
-   interval jitter, overruns (a tick more than one period late).
+   ``--controller``, default nominal, which stays in contact on the rim until the limit,
+   or a prior, whose chunks are computed in the MotionPrior's worker thread; ``--seconds``
+   long): lateness of each decision tick behind the wall clock, interval jitter, overruns
+   (a tick more than one period late), and a prior's chunk latencies.
 4. ``faults``: every fault of item 5 injected ``--trials`` times into short loopback
    episodes; counts of detections within one decision (100 ms; the gripper's Modbus
    timeout on top), missed detections and unhandled exceptions.
 
     .venv/bin/python scripts/benchmark_hardware.py [ft] [gripper] [jitter] [faults]
-        [--seconds 60] [--controller nominal] [--seed 1000] [--trials 5] [--out FILE.json]
+        [--seconds 60] [--controller nominal] [--seed 1000] [--set KEY=VALUE] [--trials 5]
+        [--out FILE.json]
 
 Prints one JSON document (and writes it to --out).
 """
@@ -103,18 +105,24 @@ def bench_gripper(requests: int = 300) -> dict:
         "max": float(ms.max())}, "over_100_ms": int(np.sum(ms > 100))}
 
 
-def bench_jitter(seconds: float, controller: str, seed: int) -> dict:
+def bench_jitter(seconds: float, controller: str, seed: int, overrides=None) -> dict:
+    import torch
+
+    torch.set_num_threads(1)  # the prior's worker thread; a second one only contends here
     from forcerft_drake.episode import run_episode
     from forcerft_drake.scenario import load_scenario
     from forcerft_drake.tasks import make_task
 
-    scenario = load_scenario(LOOPBACK, {"controller": controller})
+    overrides = dict(overrides or {})
+    scenario = load_scenario(LOOPBACK, {"controller": controller, **overrides})
     task = make_task("plug_insertion")
     task.time_limit = seconds
     result, _ = run_episode(scenario, seed, task=task)
-    return {"controller": controller, "seed": seed, "seconds": result.duration,
+    return {"controller": controller, "seed": seed, "overrides": overrides,
+            "seconds": result.duration,
             "success": result.success, "stop_cause": result.stop_cause,
-            "stop_detail": result.stop_detail, **result.timing}
+            "stop_detail": result.stop_detail, "final_task_state": result.final_task_state,
+            **result.timing}
 
 
 FAULT_NAMES = ("ft_pause", "ft_reorder", "ft_status", "ft_saturated", "robot_reflex",
@@ -232,9 +240,13 @@ def main() -> None:
                         help="default: all")
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--controller", default="nominal",
-                        choices=["expert", "nominal", "idle"])
+                        choices=["expert", "nominal", "idle", "force_prior",
+                                 "smolvla_sft"])
     parser.add_argument("--seed", type=int, default=1000)
     parser.add_argument("--trials", type=int, default=5)
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a scenario override for the jitter episode (repeatable), "
+                        "e.g. station.hardware.gripper_timeout=2.0")
     parser.add_argument("--out")
     args = parser.parse_args()
     args.what = args.what or ["ft", "gripper", "jitter", "faults"]
@@ -247,7 +259,10 @@ def main() -> None:
     if "gripper" in args.what:
         report["gripper"] = bench_gripper()
     if "jitter" in args.what:
-        report["jitter"] = bench_jitter(args.seconds, args.controller, args.seed)
+        from forcerft_drake.scenario import parse_override
+
+        overrides = dict(parse_override(item) for item in args.set)
+        report["jitter"] = bench_jitter(args.seconds, args.controller, args.seed, overrides)
     if "faults" in args.what:
         report["faults"] = bench_faults(args.trials)
     report["load_average_at_end"] = os.getloadavg()

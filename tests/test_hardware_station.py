@@ -98,6 +98,33 @@ def test_compensation_recovers_the_contact_wrench_after_a_bias():
                                    np.r_[f_env, m_env_tcp], atol=1e-9)
 
 
+def test_hexe_receiver_preempted_mid_packet_is_no_false_reorder():
+    """A receiver thread preempted between taking a packet and judging it (the GIL, with
+    the prior's worker thread running) must not judge it after drain() judged newer ones:
+    that was a false ``ft_out_of_order`` stop on the loopback."""
+    import threading
+
+    from forcerft_drake.hardware.fake_hexe import FakeHexE
+    from forcerft_drake.hardware.hexe import HexE
+
+    with FakeHexE(lambda: np.zeros(6)) as fake, HexE("127.0.0.1", fake.port) as sensor:
+        handle = sensor._handle
+
+        def preempted(packet):
+            if threading.current_thread().name == "hexe-receiver":
+                time.sleep(0.004)  # four samples arrive meanwhile
+            handle(packet)
+
+        sensor._handle = preempted
+        sensor.connect(speed_ms=1)
+        deadline = time.perf_counter() + 0.4
+        while time.perf_counter() < deadline:
+            sensor.drain()
+            time.sleep(0.001)
+        assert sensor.fault() is None and sensor.dropped_out_of_order == 0
+        assert sensor.received > 100
+
+
 def test_fr3_driver_over_the_franky_stand_in():
     plant = fake_franky.KinematicPlant(speed=1.0)
     fake_franky.register_plant("test-robot", plant)
@@ -246,9 +273,44 @@ def test_stale_camera_frames_hold_the_decision_then_stop():
     assert 1.2 - 0.1 - 0.02 <= latched["t"] - injected["t"] <= 1.2 + 0.1
 
 
-# The paced tests run a prior in real time: plug's SmolVLA-SFT prior is on the tiny backbone
-# (36 ms a chunk), where the shipped force prior's station backbone takes 64-90 ms.
-PACED_PRIOR = "smolvla_sft"
+# The paced tests run the shipped force prior in real time: its 64-90 ms chunks (more on a
+# loaded machine) are computed in the MotionPrior's worker thread, off the station's ticks.
+# That thread takes a core, and on a loaded 2-core machine the gripper fake's Modbus round
+# trips then reach 0.4 s (docs/hardware.md): tests whose fault is not the gripper's widen
+# its timeout, as they widen the F/T's.
+PACED_PRIOR = "force_prior"
+PRIOR_OVERRIDES = {"controller": PACED_PRIOR, "station.hardware.gripper_timeout": 2.0}
+
+
+def test_the_prior_is_never_queried_on_stale_frames(monkeypatch):
+    """Item 2 (R4, R20): once the newest camera frame is older than camera_max_age the
+    MotionPrior takes no observation; the decision holds, and the station stops after
+    camera_stale_stop of stale frames, as for any controller."""
+    from forcerft_drake.systems.motion_prior import MotionPrior
+
+    observed, priors = [], []
+    observe = MotionPrior._observe
+
+    def recording(self, context):
+        observed.append(time.perf_counter())
+        priors.append(self)
+        return observe(self, context)
+
+    monkeypatch.setattr(MotionPrior, "_observe", recording)
+    station, status, t, injected = run_until(
+        PRIOR_OVERRIDES, inject=lambda s: s.inject(L.F_CAMERA_FREEZE, 1),
+        at=0.5, until=2.5, controller=PACED_PRIOR)
+    from forcerft_drake.stations.impedance import StopCause
+
+    assert StopCause.NAMES[int(status[STATUS_STOP_CAUSE])] == "camera_stale"
+    max_age = load_scenario(LOOPBACK).station.hardware.camera_max_age
+    # The last frame arrived before the freeze, so from max_age after it every frame is
+    # stale (a few ms of slack for the poll that checked just before).
+    stale_from = injected["wall"] + max_age + 0.01
+    assert observed and observed[0] < injected["wall"]  # it was queried before
+    assert [w - injected["wall"] for w in observed if w > stale_from] == []
+    assert priors[0].stale_holds > 0  # requests came, and were held
+    assert station.timing()["prior"]["stale_frame_holds"] == priors[0].stale_holds
 
 
 def test_a_vanished_operator_device_stops_the_cell(monkeypatch):
@@ -265,9 +327,8 @@ def test_a_vanished_operator_device_stops_the_cell(monkeypatch):
 
     monkeypatch.setattr(episode, "open_operator_device",
                         lambda section: Vanishing([(np.zeros(6), (0, 0))]))
-    station, status, t, _ = run_until({"controller": PACED_PRIOR,
-                                       "operator.kind": "spacemouse"}, until=1.5,
-                                      controller=PACED_PRIOR)
+    station, status, t, _ = run_until({**PRIOR_OVERRIDES, "operator.kind": "spacemouse"},
+                                      until=1.5, controller=PACED_PRIOR)
     from forcerft_drake.stations.impedance import StopCause
 
     assert StopCause.NAMES[int(status[STATUS_STOP_CAUSE])] == "operator_device"
@@ -279,7 +340,7 @@ def test_a_fault_closes_the_record_with_its_cause(tmp_path):
     from forcerft_drake.records import read_episode
 
     holder = {}
-    scenario = load_scenario(LOOPBACK, {"controller": PACED_PRIOR})
+    scenario = load_scenario(LOOPBACK, PRIOR_OVERRIDES)
     task = make_task("plug_insertion")
     task.time_limit = 2.0
 
@@ -294,8 +355,8 @@ def test_a_fault_closes_the_record_with_its_cause(tmp_path):
                                                                             station))
     assert not result.success and result.protective_stop
     assert result.stop_cause == "ft_timeout"
-    # Prior inference runs inside the paced loop (issue 12, left): on a cold start the first
-    # chunk can come after the fault, so the record may hold no decision yet; it must still
+    # The first chunk of a cold start (the prior's first inference, on a loaded machine)
+    # can come after the fault, so the record may hold no decision yet; it must still
     # carry the timing, however many decisions there were.
     assert "decisions" in result.timing
     path = tmp_path / "episode.mcap"
@@ -305,3 +366,80 @@ def test_a_fault_closes_the_record_with_its_cause(tmp_path):
     assert record.outcome["stop_cause"] == "ft_timeout"
     assert "timing" in record.metadata
     assert json.loads(record.metadata["timing"]["decisions"]) == result.timing["decisions"]
+
+
+# -- R20's annotation and R29's reset with a human operator (issue 12) ----------------------
+class Verdicts:
+    """A human operator's annotation and prompts, as TeleopOperator offers them."""
+
+    def __init__(self, annotation=None, answer=None):
+        self._annotation, self.answer = annotation, answer
+        self.prompts = []
+
+    def annotation(self):
+        return self._annotation
+
+    def prompt_annotation(self):
+        self.prompts.append("annotation")
+        self._annotation = self.answer
+        return self.answer
+
+    def prompt_reset(self):
+        self.prompts.append("reset")
+        return True
+
+
+def test_a_real_cells_outcome_is_the_operators_annotation():
+    """R20: without privileged state a real cell's success is the operator's verdict; a
+    failure ends the episode for a reset (R29); a stop fails it unasked."""
+    from forcerft_drake.stations.hardware_station import HardwareReferee
+
+    assert not HardwareReferee().is_success({}) and not HardwareReferee().called_off()
+    assert HardwareReferee().final_success(False, False) is False
+    assert HardwareReferee(Verdicts(True)).is_success({})
+    assert HardwareReferee(Verdicts(False)).called_off()
+    asked = Verdicts(None, answer=True)
+    assert HardwareReferee(asked, release=lambda: asked.prompts.append("released")
+                           ).final_success(False, False) is True
+    assert asked.prompts == ["released", "annotation"]  # the robot stopped, then asked
+    stopped = Verdicts(None, answer=True)
+    assert HardwareReferee(stopped).final_success(False, True) is False
+    assert stopped.prompts == []
+
+
+def test_a_real_cell_waits_for_the_scene_reset_before_it_connects(monkeypatch):
+    from forcerft_drake.stations.hardware_station import HardwareStation
+
+    scenario = load_scenario(LOOPBACK)
+    task = make_task("plug_insertion")
+    events = []
+    operator = Verdicts()
+    for loopback, expected in ((False, ["reset", "connect"]), (True, ["connect"])):
+        station = HardwareStation(task, task.sample_initial_state(0), scenario.station,
+                                  scenario.station.hardware, loopback=loopback)
+        station.attach_operator(operator)
+        monkeypatch.setattr(station, "connect", lambda: events.append("connect"))
+        operator.prompts, events[:] = events, []  # one list, in call order
+        station.set_initial_state(None)
+        assert events == expected
+
+
+def test_a_failure_annotation_ends_the_loopback_episode_for_a_reset(monkeypatch, tmp_path):
+    """The operator's n (button 3) mid-episode: the episode ends at once, failed, its
+    record's terminal is a reset (R20, R21, R29)."""
+    from forcerft_drake import episode
+    from forcerft_drake.records import read_episode
+
+    idle = (np.zeros(6), (0, 0, 0, 0))
+    failure = (np.zeros(6), (0, 0, 0, 1))
+    monkeypatch.setattr(episode, "open_operator_device",
+                        lambda section: RecordedReports([idle] * 8 + [failure]))
+    scenario = load_scenario(LOOPBACK, {**PRIOR_OVERRIDES, "operator.kind": "keyboard",
+                                        "station.hardware.ft_timeout": 0.25})
+    task = make_task("plug_insertion")
+    task.time_limit = 5.0
+    result, _ = run_episode(scenario, 0, task=task, record_path=tmp_path / "e.mcap")
+    assert not result.success and result.reset_needed and not result.protective_stop
+    assert result.duration < 2.0
+    record = read_episode(tmp_path / "e.mcap")
+    assert record.outcome["terminal"] == "reset" and record.outcome["operator_success"] is False

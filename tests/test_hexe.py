@@ -59,9 +59,12 @@ def test_streams_the_fake_readings_at_the_requested_rate():
         first = sensor.connect(speed_ms=2)
         np.testing.assert_allclose(first.wrench, WRENCH, atol=1e-5)
         assert fake.speed_ms == 2
+        start, before = time.perf_counter(), sensor.received
         time.sleep(0.3)
-        # 500 Hz for 0.3 s: about 150 samples (a loaded CI machine may lose a few).
-        assert 100 <= sensor.received <= 170
+        count, elapsed = sensor.received - before, time.perf_counter() - start
+        # 500 Hz: one sample per 2 ms of the time that really passed (a loaded machine
+        # sleeps longer than asked, and may lose a few samples, never send extra ones).
+        assert 0.66 * elapsed / 0.002 <= count <= elapsed / 0.002 + 5
         latest = sensor.latest()
         assert time.perf_counter() - latest.received < 0.05
         assert sensor.fault() is None

@@ -51,6 +51,8 @@ def test_button_toggles_and_axis_increments(tmp_path):
     release = reports[:2] + [IDLE, ([0.0] * 6, [1, 0])]
     takeover, _, _ = _run(release, 0.35)
     assert takeover == 0
+    operator, _ = _operator(release + [IDLE, ([0.0] * 6, [1, 0])], 0.55)
+    assert operator.takeovers() == 2  # the episode's result counts them
 
 
 def test_rotation_axes_turn_the_target_in_the_base_frame():
@@ -61,12 +63,71 @@ def test_rotation_axes_turn_the_target_in_the_base_frame():
 
 def test_keyboard_fallback_reports():
     axes, buttons = keys_to_report("dr g")
-    assert list(axes) == [1, 0, 1, 0, 0, 0] and buttons == (1, 1)
+    assert list(axes) == [1, 0, 1, 0, 0, 0] and buttons == (1, 1, 0, 0)
+    assert keys_to_report("y")[1] == (0, 0, 1, 0) and keys_to_report("n")[1] == (0, 0, 0, 1)
     read_end, write_end = os.pipe()
     os.write(write_end, b"w g")
     keyboard = Keyboard(os.fdopen(read_end))
     axes, buttons = keyboard()
-    assert axes[1] == 1 and buttons == (1, 1)
+    assert axes[1] == 1 and buttons == (1, 1, 0, 0)
     axes, buttons = keyboard()  # nothing pressed since
-    assert not axes.any() and buttons == (0, 0)
+    assert not axes.any() and buttons == (0, 0, 0, 0)
     os.close(write_end)
+
+
+# -- R20's annotation and the prompts between real episodes (issue 12) ----------------------
+def _operator(reports, t):
+    builder = DiagramBuilder()
+    operator = builder.AddSystem(TeleopOperator(STATE, RecordedReports(reports)))
+    builder.Connect(builder.AddSystem(ConstantVectorSource(STATE)).get_output_port(),
+                    operator.GetInputPort("tcp_state"))
+    builder.Connect(builder.AddSystem(ConstantVectorSource(np.zeros(6))).get_output_port(),
+                    operator.GetInputPort("wrench"))
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(t)
+    return operator, operator.GetMyContextFromRoot(simulator.get_context())
+
+
+def test_annotation_buttons_give_the_operators_verdict_latest_wins():
+    """R20: buttons 2 and 3 (keys y and n) annotate success and failure, in control or
+    not, without taking over; a later press corrects an earlier one."""
+    success = ([0.0] * 6, [0, 0, 1, 0])
+    failure = ([0.0] * 6, [0, 0, 0, 1])
+    operator, context = _operator([IDLE, IDLE], 0.25)
+    assert operator.annotation() is None
+    operator, context = _operator([IDLE, success, success], 0.25)
+    assert operator.annotation() is True  # held: one press
+    assert operator.GetOutputPort("takeover").Eval(context)[0] == 0
+    operator, _ = _operator([IDLE, success, IDLE, failure], 0.35)
+    assert operator.annotation() is False
+    two_button = ([0.0] * 6, [0, 1])  # a two-button SpaceMouse annotates at the prompt only
+    operator, _ = _operator([IDLE, two_button], 0.25)
+    assert operator.annotation() is None
+
+
+def test_prompts_wait_for_a_press_after_the_prompt():
+    """R29's reset and R20's verdict between real episodes: one prompt line each, and
+    only a press after it counts (a key typed or a button held before is no answer)."""
+    import io
+
+    from forcerft_drake.hardware.teleop_devices import prompt_annotation, prompt_reset
+
+    out = io.StringIO()
+    space = ([0.0] * 6, [1, 0, 0, 0])
+    held = RecordedReports([space, space, IDLE, IDLE, space])
+    assert prompt_reset(held, out, poll=0.0) is True
+    assert held._next == 5 and out.getvalue().count("\n") == 1
+    assert "initial state" in out.getvalue()
+    yes = ([0.0] * 6, [0, 0, 1, 0])
+    no = ([0.0] * 6, [0, 0, 0, 1])
+    idle4 = ([0.0] * 6, [0, 0, 0, 0])
+    assert prompt_annotation(RecordedReports([yes, yes, idle4, no]), out, poll=0.0) is False
+    assert prompt_annotation(RecordedReports([idle4, idle4, yes]), out, poll=0.0) is True
+    # The keyboard's space at the verdict prompt is no answer; a two-button SpaceMouse
+    # answers with its buttons 0 (success) and 1 (failure).
+    assert prompt_annotation(RecordedReports([idle4, idle4, space]), out, poll=0.0,
+                             timeout=0.05) is None
+    assert prompt_annotation(RecordedReports([IDLE, IDLE, ([0.0] * 6, [0, 1])]), out,
+                             poll=0.0) is False
+    operator = TeleopOperator(STATE, RecordedReports([idle4, idle4, yes]))
+    assert operator.prompt_annotation(out) is True and operator.annotation() is True

@@ -195,6 +195,7 @@ class HexE:
             self.received += 1
 
     def _handle(self, packet: bytes) -> None:
+        """Judge and keep one packet; the caller holds ``_receiving``."""
         now = time.perf_counter()
         try:
             sample = decode_response(packet, now)
@@ -202,33 +203,45 @@ class HexE:
             return
         if self.latencies is not None:
             self.latencies.append((sample.sequence, now))
-        with self._receiving:  # the thread and drain() must not interleave samples
-            last = self._latest
-            if last is not None and _behind(sample.sequence, last.sequence):
-                self.dropped_out_of_order += 1
-                with self._lock:
-                    if self._fault is None:
-                        self._fault = (FAULT_ORDER, f"sequence {sample.sequence} after "
-                                       f"{last.sequence}")
-                return
-            if last is not None and sample.sequence == last.sequence:
-                return
-            self._accept(sample)
+        last = self._latest
+        if last is not None and _behind(sample.sequence, last.sequence):
+            self.dropped_out_of_order += 1
+            with self._lock:
+                if self._fault is None:
+                    self._fault = (FAULT_ORDER, f"sequence {sample.sequence} after "
+                                   f"{last.sequence}")
+            return
+        if last is not None and sample.sequence == last.sequence:
+            return
+        self._accept(sample)
 
     def _receive(self) -> None:
+        # A packet is taken from the socket and judged under one lock, by this thread or
+        # by drain(): a thread preempted between the two (the GIL, a busy core) would
+        # otherwise judge its older packet after drain() had judged newer ones, a false
+        # out-of-order fault. The wait for data is outside the lock, so drain() never
+        # waits for it.
         sock = self._socket
-        sock.settimeout(0.05)
         while self._running:
             try:
-                packet = sock.recv(64)
-            except TimeoutError:
+                ready = select.select([sock], [], [], 0.05)[0]
+            except (OSError, ValueError):  # closed under us
+                return
+            if not ready:
                 continue
-            except OSError:
-                if not self._running:
-                    return
+            with self._receiving:
+                try:
+                    packet = sock.recv(64, socket.MSG_DONTWAIT)
+                except BlockingIOError:
+                    continue  # drain() took it
+                except OSError:
+                    if not self._running:
+                        return
+                    packet = None
+                if packet is not None:
+                    self._handle(packet)
+            if packet is None:
                 time.sleep(0.005)  # ICMP unreachable from a vanished sensor: keep trying
-                continue
-            self._handle(packet)
 
     def drain(self) -> None:
         """Process what waits in the socket now, in the caller's thread: before judging a
@@ -237,14 +250,15 @@ class HexE:
         sock = self._socket
         if sock is None:
             return
-        # A zero-timeout poll first: on a socket with a timeout, recv() itself would wait
-        # for the timeout when nothing is there.
-        while select.select([sock], [], [], 0)[0]:
-            try:
-                packet = sock.recv(64)
-            except OSError:
-                return
-            self._handle(packet)
+        with self._receiving:
+            # A zero-timeout poll first: on a socket with a timeout, recv() itself would
+            # wait for the timeout when nothing is there.
+            while select.select([sock], [], [], 0)[0]:
+                try:
+                    packet = sock.recv(64, socket.MSG_DONTWAIT)
+                except OSError:
+                    return
+                self._handle(packet)
 
     def latest(self) -> FtSample | None:
         with self._lock:

@@ -18,7 +18,8 @@ the simulated controller does, or latches a protective stop with its cause:
 - the robot: a reflex or control exception, a lost connection;
 - the gripper: a Modbus timeout or a fault bit;
 - cameras older than ``camera_max_age`` hold the decision (targets are rejected and the last
-  accepted one is held, R4); after ``camera_stale_stop`` of it, a stop;
+  accepted one is held, R4; the attached MotionPrior is not queried on them); after
+  ``camera_stale_stop`` of it, a stop;
 - a watched device (the human operator's) that is gone: takeover is impossible, so stop;
 - anything a driver raises: a stop, never an exception out of the simulator.
 A stop holds the robot where it is. Every detected fault is logged with its wall-clock time
@@ -28,6 +29,10 @@ Its decision-tick publisher records the wall-clock lateness of every 10 Hz tick:
 episode runner paces the diagram at Drake's realtime rate 1.0 and reports the jitter and
 overruns (``timing``).
 
+The episode attaches the controller's MotionPrior (``attach_prior``: its chunks are computed
+in a worker thread, gated on ``frames_fresh``) and a human operator (``attach_operator``: its
+success/failure annotation is a real cell's outcome, R20, and it confirms each reset, R29).
+
 ``connect()`` opens every device (a wrong address or an absent device is one ForceRFTError
 line, before anything moves); ``set_initial_state`` calls it, so the episode runner treats
 both stations alike; ``close()`` releases them. With ``loopback`` the devices are the fakes
@@ -36,6 +41,7 @@ of a ``stations.loopback_cell`` process whose SimStation is the world.
 
 from __future__ import annotations
 
+import gc
 import time
 import traceback
 from types import SimpleNamespace
@@ -203,6 +209,8 @@ class HardwareStation(Diagram):
         self.ticks: list[tuple[float, float]] = []
         self.faults: list[dict] = []
         self._watchdogs: list[tuple[str, object]] = []
+        self._prior = None  # the controller's MotionPrior (attach_prior)
+        self._operator = None  # a human operator (attach_operator)
         self._processes: list = []
         self._stale_since = None
         self._sent_once = False
@@ -250,6 +258,28 @@ class HardwareStation(Diagram):
         no takeover is possible, issue 12 item 5)."""
         self._watchdogs.append((name, alive))
 
+    def attach_prior(self, motion_prior) -> None:
+        """The controller's MotionPrior on this station (issue 12): it queries the policy
+        only on camera frames within ``camera_max_age`` (else the decision holds, as the
+        station holds targets for stale frames), its chunk latencies join ``timing()``,
+        and ``close()`` waits for a chunk still being computed."""
+        motion_prior.set_frame_check(self.frames_fresh)
+        self._prior = motion_prior
+
+    def attach_operator(self, operator) -> None:
+        """The human operator's device (R11, R20, R29): its annotation ends the episode
+        (the referees), and on a real cell ``set_initial_state`` first waits for its
+        "scene reset" and the end of an episode without an annotation asks for one."""
+        self._operator = operator
+
+    def frames_fresh(self) -> bool:
+        """Every camera's newest frame is at most ``camera_max_age`` old (no cameras: the
+        priors' blind variants, always fresh)."""
+        cameras = self.devices.cameras if self.devices is not None else []
+        now = time.perf_counter()
+        return all(now - camera.stamp() <= self.hardware.camera_max_age
+                   for camera in cameras)
+
     def connect(self) -> Devices:
         """Open every device, or fail with one line before anything moves."""
         if self.devices is not None:
@@ -260,6 +290,11 @@ class HardwareStation(Diagram):
         # the diagram computes: the F/T watchdog allows 20 ms between samples.
         self._switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(0.0005)
+        # A full garbage collection walks every object the loaded prior and the diagram
+        # hold (~470k with the force prior: 0.15-0.35 s here), a stall of the paced loop;
+        # what exists before the episode is moved out of the collector's reach.
+        gc.freeze()
+        self._gc_frozen = True
         hw, config = self.hardware, self.config
         from forcerft_drake.hardware.franka import FrankaArm
         from forcerft_drake.hardware.hexe import HexE
@@ -409,6 +444,8 @@ class HardwareStation(Diagram):
         self._processes = []
 
     def close(self) -> None:
+        if self._prior is not None and hasattr(self._prior, "finish"):
+            self._prior.finish()
         if self.devices is not None:
             d = self.devices
             for device in (*d.cameras, d.gripper, d.ft, d.arm):
@@ -418,6 +455,9 @@ class HardwareStation(Diagram):
                     pass
             self.devices = None
         self._stop_cell()
+        if getattr(self, "_gc_frozen", False):
+            gc.unfreeze()
+            self._gc_frozen = False
         if getattr(self, "_switch_interval", None) is not None:
             import sys
 
@@ -426,7 +466,11 @@ class HardwareStation(Diagram):
 
     def set_initial_state(self, context) -> None:
         """The real world is where it is: connect to it (SimStation's call, so the episode
-        runner treats both stations alike)."""
+        runner treats both stations alike). On a real cell with a human operator, first
+        wait for the operator to confirm the scene is back in its initial state (R29); the
+        loopback cell starts from its own."""
+        if not self.loopback and hasattr(self._operator, "prompt_reset"):
+            self._operator.prompt_reset()
         self.connect()
 
     def inject(self, index: int, value: float = 1.0) -> None:
@@ -456,7 +500,8 @@ class HardwareStation(Diagram):
 
     def referee(self, task):
         """The privileged outcome reads of the episode runner (R28, R29)."""
-        return LoopbackReferee(self) if self.loopback else HardwareReferee()
+        return (LoopbackReferee(self) if self.loopback
+                else HardwareReferee(self._operator, release=self.close))
 
     # -- the loop ---------------------------------------------------------------------------
     def latch(self, status, cause: int, detail: str, t: float) -> None:
@@ -575,8 +620,9 @@ class HardwareStation(Diagram):
     def timing(self) -> dict:
         """Decision-loop timing of the paced run: the lateness of each 10 Hz tick after
         the wall clock's schedule, and overruns (a tick later than a whole period)."""
+        prior = {} if self._prior is None else {"prior": self._prior.timing()}
         if len(self.ticks) < 2:
-            return {"decisions": len(self.ticks)}
+            return {"decisions": len(self.ticks), **prior}
         t = np.array([tick[0] for tick in self.ticks])
         wall = np.array([tick[1] for tick in self.ticks])
         lateness = (wall - wall[0]) - (t - t[0])
@@ -591,14 +637,27 @@ class HardwareStation(Diagram):
                               "p99": 1000 * float(np.percentile(deviation, 99)),
                               "max": 1000 * float(deviation.max())},
                 "overruns": int(np.sum(lateness > DECISION_PERIOD)),
-                "faults": [{k: v for k, v in f.items() if k != "wall"} for f in self.faults]}
+                "faults": [{k: v for k, v in f.items() if k != "wall"} for f in self.faults],
+                **prior}
+
+
+def _annotation(operator) -> bool | None:
+    return operator.annotation() if hasattr(operator, "annotation") else None
 
 
 class LoopbackReferee:
-    """The episode's outcome from the loopback cell's simulated plant."""
+    """The episode's outcome from the loopback cell's simulated plant. A human operator's
+    failure annotation ends the episode (rehearsing the real cell's); success stays the
+    plant's privileged predicate."""
 
     def __init__(self, station: HardwareStation):
         self._station = station
+
+    def called_off(self) -> bool:
+        return _annotation(self._station._operator) is False
+
+    def final_success(self, success: bool, stopped: bool) -> bool:
+        return success
 
     def _state(self) -> dict:
         station = self._station
@@ -622,8 +681,14 @@ class LoopbackReferee:
 
 
 class HardwareReferee:
-    """A real cell has no privileged state: the outcome is the operator's annotation
-    (R20), taken after the episode; the runner ends it at a stop or the time limit."""
+    """A real cell has no privileged state: the outcome is the human operator's annotation
+    (R20). A success annotation ends the episode a success, a failure one ends it for a
+    reset (R29); without one it runs to a stop or the time limit, and ``final_success``
+    asks the operator. Without a human operator nothing succeeds."""
+
+    def __init__(self, operator=None, release=None):
+        self._operator = operator
+        self._release = release  # the station's close(): the robot's motion stopped
 
     def after_advance(self, context) -> None:
         return None
@@ -632,7 +697,23 @@ class HardwareReferee:
         return {}
 
     def is_success(self, state: dict) -> bool:
-        return False
+        return _annotation(self._operator) is True
+
+    def called_off(self) -> bool:
+        return _annotation(self._operator) is False
+
+    def final_success(self, success: bool, stopped: bool) -> bool:
+        """The verdict after the episode: a protective stop fails it (R29) unasked; an
+        unannotated one waits for the operator's answer. The diagram no longer runs, and
+        with it the station's watchdogs: the robot's motion is stopped before the wait."""
+        if stopped:
+            return False
+        if _annotation(self._operator) is None and hasattr(self._operator,
+                                                            "prompt_annotation"):
+            if self._release is not None:
+                self._release()
+            self._operator.prompt_annotation()
+        return _annotation(self._operator) is True
 
     def grasp_offset(self, context):
         return None, 0.0

@@ -9,6 +9,12 @@ the axes (deadzone applied) move the target:
 
 A takeover starts from the measured TCP pose and gripper opening, so taking control never
 makes the robot jump.
+
+Buttons 2 and 3 (the keyboard's y and n) annotate the episode a success or a failure, in
+control or not; the latest press counts, so a slip can be corrected. That is R20's operator
+annotation on a real cell, which has no privileged success predicate: the HardwareStation's
+referee ends the episode on it (``annotation``), and between episodes the same device
+answers the reset and annotation prompts (``prompt_reset``, ``prompt_annotation``).
 """
 
 from __future__ import annotations
@@ -18,6 +24,8 @@ from collections.abc import Callable
 import numpy as np
 
 from forcerft_drake.actions import axis_angle_matrix, matrix_to_rpy, rpy_to_matrix
+from forcerft_drake.hardware import teleop_devices
+from forcerft_drake.hardware.teleop_devices import FAILURE, SUCCESS
 from forcerft_drake.systems.operator_base import Operator
 
 GRIPPER_OPEN, GRIPPER_CLOSED = 0.085, 0.0  # m
@@ -47,13 +55,36 @@ class TeleopOperator(Operator):
         self._deadzone = deadzone
         # Edge detection of the buttons needs the previous report; device input is outside
         # the simulation state by nature (it cannot be replayed from a context).
-        self._buttons = (0, 0)
+        self._buttons = (0, 0, 0, 0)
         self._lost = False
+        self._annotation: bool | None = None
+        self._takeovers = 0
 
     def device_alive(self) -> bool:
         """False once the device failed to report (unplugged): a hardware station stops,
         since no takeover is possible any more (issue 12)."""
         return not self._lost
+
+    def takeovers(self, context=None) -> int:
+        """Takeovers so far, as the scripted operators report theirs (the episode's
+        result); counted outside the context, as the buttons' edges are."""
+        return self._takeovers
+
+    def annotation(self) -> bool | None:
+        """The operator's latest verdict on this episode (R20): True success, False
+        failure, None not given."""
+        return self._annotation
+
+    def prompt_reset(self, out=None, timeout: float | None = None) -> bool:
+        """Block until the operator confirms the scene is reset (R29)."""
+        return teleop_devices.prompt_reset(self._device, out, timeout=timeout)
+
+    def prompt_annotation(self, out=None, timeout: float | None = None) -> bool | None:
+        """Block for the verdict on the episode (R20); it becomes ``annotation()``."""
+        verdict = teleop_devices.prompt_annotation(self._device, out, timeout=timeout)
+        if verdict is not None:
+            self._annotation = verdict
+        return verdict
 
     def decide(self, context, t, s, w, in_control, target, memory):
         if self._lost:
@@ -63,11 +94,14 @@ class TeleopOperator(Operator):
         except Exception:  # noqa: BLE001 - a vanished device must not crash the episode
             self._lost = True
             return False, target
-        buttons = tuple(buttons) + (0,) * max(0, 2 - len(buttons))
-        pressed = [b and not p for b, p in zip(buttons[:2], self._buttons, strict=True)]
-        self._buttons = buttons[:2]
+        buttons = tuple(buttons) + (0,) * max(0, 4 - len(buttons))
+        pressed = [b and not p for b, p in zip(buttons[:4], self._buttons, strict=True)]
+        self._buttons = buttons[:4]
+        if pressed[SUCCESS] or pressed[FAILURE]:
+            self._annotation = bool(pressed[SUCCESS] and not pressed[FAILURE])
         control = in_control != bool(pressed[0])
         if control and not in_control:
+            self._takeovers += 1
             target = np.asarray(s, dtype=float).copy()  # take over where the robot is
         if not control:
             return False, target
