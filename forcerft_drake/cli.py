@@ -11,7 +11,7 @@ from pathlib import Path
 from forcerft_drake.errors import ForceRFTError
 
 # Literal so that `forcerft --help` does not import drake; a test keeps it in sync.
-CONTROLLER_CHOICES = ["expert", "nominal", "idle", "force_prior", "smolvla_sft"]
+CONTROLLER_CHOICES = ["expert", "nominal", "idle", "force_prior", "smolvla_sft", "teleop"]
 # = PretrainConfig's updates, peak_lr, warmup and near_fraction; literal for the same reason
 PRETRAIN_DEFAULTS = {"updates": 8_000, "peak_lr": 5e-4, "warmup": 300, "near_fraction": 0.0}
 
@@ -23,7 +23,8 @@ overrides a key). commands:
             (and episode.mcap, the decision record, for the prior controllers)
   draw      render a scenario's diagram graph to SVG or PNG
   evaluate  run many seeded episodes of a scenario and count successes (R29)
-  collect-demos  record scripted-expert demonstrations as a LeRobotDataset v3
+  collect-demos  record demonstrations (scripted expert, or a human teleoperating) as a
+                 LeRobotDataset v3
   train-prior    supervised fine-tuning of the force prior or the SmolVLA-SFT baseline (R7)
   check-dataset  check that a LeRobotDataset has what the force prior needs (one line a problem)
   online         human-in-the-loop residual RL with an operator in the loop (R18-R27, R30)
@@ -62,6 +63,10 @@ def _preflight(scenario, devices: bool = True) -> None:
         from forcerft_drake.episode import check_station_devices
 
         check_station_devices(scenario)
+    if scenario.controller == "teleop" and devices:
+        from forcerft_drake.episode import check_operator_device
+
+        check_operator_device(scenario.operator)
     if scenario.controller not in PRIOR_CONTROLLERS:
         return
     from forcerft_drake.episode import (
@@ -197,15 +202,26 @@ def cmd_collect_demos(args) -> int:
 
     from forcerft_drake.demos import collect_demos
 
-    scenario = _scenario(args, {})  # an unknown task fails before anything is created
-    with tqdm(total=args.episodes, unit="demo", disable=args.quiet) as bar:
-        def progress(summary, result):
-            bar.set_postfix(attempts=summary.attempts, failed=len(summary.seeds_failed))
-            bar.update(len(summary.seeds_kept) - bar.n)
+    # An unknown task fails before anything is created; --operator makes the human the
+    # demonstrator, through the teleop controller.
+    scenario = _scenario(args, {"operator.kind": args.operator,
+                                "controller": "teleop" if args.operator else None})
+    bars = []  # opened after the first episode, so that bad input stays one line
 
+    def progress(summary, result):
+        if not bars:
+            bars.append(tqdm(total=args.episodes, unit="demo", disable=args.quiet))
+        bars[0].set_postfix(attempts=summary.attempts, failed=len(summary.seeds_failed))
+        bars[0].update(len(summary.seeds_kept) - bars[0].n)
+
+    try:
         summary = collect_demos(scenario, args.episodes, Path(args.out), args.first_seed,
                                 args.max_attempts, progress, args.fixture_error)
-    print(f"{summary.task}: {len(summary.seeds_kept)} demonstrations from {summary.attempts} "
+    finally:
+        for bar in bars:
+            bar.close()
+    print(f"{summary.task}: {len(summary.seeds_kept)} demonstrations "
+          f"({summary.demonstrator}) from {summary.attempts} "
           f"attempts ({summary.frames} frames, {summary.wall_time:.0f} s); wrote {args.out}")
     return 0
 
@@ -416,7 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
                      "the force prior with this residual actor (key actor.checkpoint)")
     run.add_argument("--operator", choices=operators,
                      help="who may take over behind a HumanArbiter (key operator.kind; "
-                     "prior controllers)")
+                     "prior controllers), or who drives the teleop controller")
     run.add_argument("--no-replay", action="store_true", help="skip the Meshcat replay")
     run.add_argument("--no-record", action="store_true",
                      help="skip the MCAP episode record (written for prior controllers)")
@@ -455,10 +471,13 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(func=cmd_evaluate)
 
     demos = sub.add_parser(
-        "collect-demos", help="record scripted-expert demonstrations (LeRobotDataset v3)",
+        "collect-demos", help="record demonstrations (LeRobotDataset v3)",
         description="Run the scenario task's scripted expert on its station on seeds "
         "first-seed, first-seed+1, ... and keep the successful episodes as a LeRobotDataset v3 "
-        "(30 Hz, two RGB videos through pyav, observation.state, observation.wrench, action).")
+        "(30 Hz, two RGB videos through pyav, observation.state, observation.wrench, action). "
+        "With --operator (or controller: teleop), and always on a hardware station, a human "
+        "drives the TCP with the device instead and annotates each episode: y / button 2 "
+        "keeps it, n / button 3 discards it (docs/hardware.md).")
     _add_scenario_arguments(demos, task=True)
     demos.add_argument("--episodes", type=int, default=50, help="successful episodes to keep")
     demos.add_argument("--out", required=True, help="dataset directory, must be new or empty")
@@ -466,6 +485,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="first initial-state seed (default 0; evaluation uses 1000+)")
     demos.add_argument("--max-attempts", type=int,
                        help="give up after this many episodes (default 3x --episodes)")
+    demos.add_argument("--operator", choices=["spacemouse", "keyboard"],
+                       help="a human demonstrates with this device (keys controller: "
+                       "teleop, operator.kind)")
     demos.add_argument("--fixture-error", type=float, metavar="M",
                        help="the insertion expert's fixture perception error, m per axis "
                        "(1 sigma; default the task's 0.0025)")

@@ -7,6 +7,10 @@ accepted ``tcp_target`` and ``gripper_target`` and, for records and tests, ``sel
 (valid, chunk id, slot), ``residual``, ``filter_status`` and ``filtered_wrench``. Without a
 residual network this runs the bare prior: SmolVLA-SFT or the force prior (R8), through the
 same controller processing (R4) as every other variant.
+
+``TeleopController`` (scenario ``controller: teleop``) is the human demonstrator's: the
+TeleopOperator's target is the command itself, through the same WrenchFilter and
+SafetyFilter, with the station's port contract on both sides.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer
 
 from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.systems.chunk_scheduler import ChunkScheduler
@@ -27,6 +31,7 @@ from forcerft_drake.systems.safety_filter import SafetyFilter, SafetyLimits
 from forcerft_drake.systems.wrench_filter import WrenchFilter
 
 PRIOR_CONTROLLERS = ("force_prior", "smolvla_sft")
+TELEOP_CONTROLLER = "teleop"
 PRIORS_DIR = Path(__file__).resolve().parents[1] / "models" / "priors"
 DEFAULT_LATENCY = 0.05  # s of simulated inference time (goal: chunk latency <= 50 ms)
 
@@ -125,4 +130,42 @@ class ForceRFTController(Diagram):
         builder.ExportOutput(safety.GetOutputPort("reference"), "filter_reference")
         builder.ExportOutput(scheduler.GetOutputPort("selection"), "selection")
         builder.ExportOutput(filtered, "filtered_wrench")
+        builder.BuildInto(self)
+
+
+class TeleopController(Diagram):
+    """A human drives the TCP and the gripper with a TeleopOperator in ``direct`` mode: its
+    absolute target (7) is the proposed command of the SafetyFilter (R4), whose accepted
+    command goes to the station, as the ForceRFT controller's does. There is no prior, so
+    no HumanArbiter: nobody to take over from.
+
+    Inputs ``tcp_state`` and ``wrench`` (raw); outputs ``tcp_target``, ``gripper_target``,
+    ``filter_status``, ``filter_reference``, ``filtered_wrench`` (R1's 8 Hz wrench, the
+    one a demonstration records), ``operator_target`` and ``operator_decision``."""
+
+    def __init__(self, operator, init, time_step: float, limits: SafetyLimits | None = None):
+        super().__init__()
+        if not getattr(operator, "direct", False):
+            raise ForceRFTError("the teleop controller needs a TeleopOperator in direct mode")
+        builder = DiagramBuilder()
+        initial = np.r_[init.tcp_pose, init.gripper_command]
+        wrench = builder.AddNamedSystem("wrench_filter", WrenchFilter(time_step))
+        operator = builder.AddNamedSystem("operator", operator)
+        split = builder.AddNamedSystem("operator_command", Demultiplexer([6, 1]))
+        safety = builder.AddNamedSystem("safety_filter", SafetyFilter(
+            initial, limits or SafetyLimits()))
+        builder.ExportInput(wrench.get_input_port(), "wrench")
+        builder.ExportInput(operator.GetInputPort("tcp_state"), "tcp_state")
+        builder.Connect(wrench.get_output_port(), operator.GetInputPort("wrench"))
+        builder.Connect(operator.GetOutputPort("target"), split.get_input_port())
+        builder.Connect(split.get_output_port(0), safety.GetInputPort("proposed_tcp_target"))
+        builder.Connect(split.get_output_port(1),
+                        safety.GetInputPort("proposed_gripper_target"))
+        for name in ("tcp_target", "gripper_target"):
+            builder.ExportOutput(safety.GetOutputPort(name), name)
+        builder.ExportOutput(safety.GetOutputPort("status"), "filter_status")
+        builder.ExportOutput(safety.GetOutputPort("reference"), "filter_reference")
+        builder.ExportOutput(wrench.get_output_port(), "filtered_wrench")
+        builder.ExportOutput(operator.GetOutputPort("target"), "operator_target")
+        builder.ExportOutput(operator.GetOutputPort("decision"), "operator_decision")
         builder.BuildInto(self)

@@ -91,8 +91,44 @@ class SimReferee:
         return self.task.grasp_offset(self.station, context)
 
 
-def referee_of(task: Task, station):
-    return station.referee(task) if hasattr(station, "referee") else SimReferee(task, station)
+class DemonstrationReferee:
+    """A human demonstration's outcome (controller ``teleop``; R20, R30): the demonstrator
+    judges the demonstration they give, on every station. Their success annotation (y,
+    button 2) ends it a success and their failure annotation (n, button 3) ends it for a
+    reset; a simulated plant's success predicate (sim, loopback) still ends it a success,
+    and a real cell's unannotated end still asks (``final_success``). Without the
+    demonstrator's device nobody drives the robot, so that ends it too."""
+
+    def __init__(self, referee, demonstrator):
+        self._referee, self._demonstrator = referee, demonstrator
+
+    def after_advance(self, context) -> None:
+        self._referee.after_advance(context)
+
+    def task_state(self, context) -> dict:
+        return self._referee.task_state(context)
+
+    def is_success(self, state: dict) -> bool:
+        return self._demonstrator.annotation() is True or self._referee.is_success(state)
+
+    def called_off(self) -> bool:
+        return (self._demonstrator.annotation() is False
+                or not self._demonstrator.device_alive()
+                or getattr(self._referee, "called_off", bool)())
+
+    def final_success(self, success: bool, stopped: bool) -> bool:
+        if hasattr(self._referee, "final_success"):
+            return self._referee.final_success(success, stopped)
+        return success
+
+    def grasp_offset(self, context):
+        return self._referee.grasp_offset(context)
+
+
+def referee_of(task: Task, station, demonstrator=None):
+    referee = (station.referee(task) if hasattr(station, "referee")
+               else SimReferee(task, station))
+    return referee if demonstrator is None else DemonstrationReferee(referee, demonstrator)
 
 
 def load_checked_prior(task: Task, kind: str, config: StationConfig, prior_path=None,
@@ -156,9 +192,12 @@ def check_operator_device(section) -> None:
         device.close()
 
 
-def make_operator(section, task: Task, init: InitialState, devices: bool = True):
+def make_operator(section, task: Task, init: InitialState, devices: bool = True,
+                  direct: bool = False, device=None):
     """The operator system of a scenario's ``operator`` section, or None for ``none``.
-    ``devices=False`` gives a human operator a device at rest (drawing the diagram)."""
+    ``devices=False`` gives a human operator a device at rest (drawing the diagram);
+    ``device`` is an opened one to use instead of opening the section's; ``direct``: the
+    teleop controller's demonstrator (systems/teleop_operator.py)."""
     if section.kind == "none":
         return None
     if section.kind == "scripted":
@@ -169,12 +208,13 @@ def make_operator(section, task: Task, init: InitialState, devices: bool = True)
     from forcerft_drake.hardware.teleop_devices import RecordedReports
     from forcerft_drake.systems.teleop_operator import TeleopOperator
 
-    device = (open_operator_device(section) if devices
-              else RecordedReports([(np.zeros(6), (0, 0))]))
+    if device is None:
+        device = (open_operator_device(section) if devices
+                  else RecordedReports([(np.zeros(6), (0, 0))]))
     return TeleopOperator(np.r_[init.tcp_pose, init.gripper_command], device,
                           max_speed=section.max_speed,
                           max_angular_speed=section.max_angular_speed,
-                          deadzone=section.deadzone)
+                          deadzone=section.deadzone, direct=direct)
 
 
 @dataclass
@@ -205,7 +245,8 @@ class EpisodeBundle:
     init: InitialState
     scenario: object
     prior: object = None  # prior.runtime.PriorPolicy of a prior controller
-    operator: object = None  # behind the HumanArbiter
+    operator: object = None  # behind the HumanArbiter, or the teleop controller's
+    demonstrator: object = None  # the human driving a teleop controller (its outcome)
     detector: object = None  # the frozen reward detector (records only)
     recorder: object = None  # EpisodeRecorder (records only)
 
@@ -274,7 +315,8 @@ def add_recorder(builder, station, controller, path, metadata: dict, config: Sta
 def build_episode(scenario, seed: int, *, task: Task | None = None,
                   init: InitialState | None = None, meshcat=None,
                   record_path=None, actor: Actor | None = None,
-                  add_systems=None, devices: bool = True) -> EpisodeBundle:
+                  add_systems=None, devices: bool = True,
+                  operator_device=None) -> EpisodeBundle:
     """The station and the scenario's controller in one Diagram, for initial state ``seed``.
 
     ``task`` replaces the scenario's (tests use variants of a task), ``init`` the initial
@@ -282,8 +324,15 @@ def build_episode(scenario, seed: int, *, task: Task | None = None,
     scenario's actor checkpoint (the online loop's current weights); ``record_path`` adds
     the MCAP recorder and the reward detector (prior controllers);
     ``add_systems(builder, station, controller)`` may add taps before the diagram is built;
-    ``devices=False`` builds a human operator without opening its device."""
-    from forcerft_drake.controller import PRIOR_CONTROLLERS, ForceRFTController
+    ``devices=False`` builds a human operator without opening its device;
+    ``operator_device`` is an opened one to use (collect-demos keeps one for all its
+    episodes)."""
+    from forcerft_drake.controller import (
+        PRIOR_CONTROLLERS,
+        TELEOP_CONTROLLER,
+        ForceRFTController,
+        TeleopController,
+    )
     from forcerft_drake.tasks import make_task
 
     task = task or make_task(scenario.task)
@@ -297,11 +346,9 @@ def build_episode(scenario, seed: int, *, task: Task | None = None,
         bundle.prior = load_checked_prior(task, kind, config, scenario.prior.checkpoint,
                                           scenario.prior.server, scenario.prior.noise_scale)
         actor = actor or load_scenario_actor(scenario)
-        bundle.operator = make_operator(scenario.operator, task, init, devices)
-        if hasattr(station, "watch") and hasattr(bundle.operator, "device_alive"):
-            # Without the human's device no takeover is possible: the cell stops (issue 12).
-            station.watch("the operator's device", bundle.operator.device_alive)
-            station.attach_operator(bundle.operator)  # annotation, reset prompt (R20, R29)
+        bundle.operator = make_operator(scenario.operator, task, init, devices,
+                                        device=operator_device)
+        _attach_human(station, bundle.operator)
         network = None
         if actor is not None:  # ForceRFT: the residual actor on the prior (R13-R17)
             from forcerft_drake.actions import residual_bound
@@ -324,6 +371,12 @@ def build_episode(scenario, seed: int, *, task: Task | None = None,
         for name in ("held_object_pose", "ink"):  # the scripted operator's view
             if controller.HasInputPort(name):
                 builder.Connect(station.GetOutputPort(name), controller.GetInputPort(name))
+    elif kind == TELEOP_CONTROLLER:
+        bundle.operator = bundle.demonstrator = make_operator(
+            scenario.operator, task, init, devices, direct=True, device=operator_device)
+        _attach_human(station, bundle.operator)
+        controller = builder.AddSystem(TeleopController(
+            bundle.operator, init, config.time_step, limits=scenario.limits))
     else:
         controller = builder.AddSystem(task.make_controller(kind, init))
     controller.set_name(f"{kind}_controller")
@@ -353,17 +406,25 @@ def build_episode(scenario, seed: int, *, task: Task | None = None,
     return bundle
 
 
-def advance_until_done(simulator, task: Task, station, init: InitialState, on_check=None
-                       ) -> tuple[bool, bool, bool, bool]:
+def _attach_human(station, operator) -> None:
+    if hasattr(station, "watch") and hasattr(operator, "device_alive"):
+        # Without the human's device nobody can take over or drive: the cell stops (issue 12).
+        station.watch("the operator's device", operator.device_alive)
+        station.attach_operator(operator)  # annotation, reset prompt (R20, R29)
+
+
+def advance_until_done(simulator, task: Task, station, init: InitialState, on_check=None,
+                       demonstrator=None) -> tuple[bool, bool, bool, bool]:
     """Advance in CHECK_PERIOD steps until success, a protective stop, a lost object (moved
     > LOST_OFFSET in the grasp and at rest for LOST_TIME: R29's within-trial reset) or the
     time limit. ``on_check(t, speed)`` runs after every check that did not end the episode
-    (``speed``: the held object's); returning True ends it there. Returns (success, stopped,
-    lost, ended by ``on_check``)."""
+    (``speed``: the held object's); returning True ends it there. With a ``demonstrator``
+    (the teleop controller's human) their annotation decides (DemonstrationReferee).
+    Returns (success, stopped, lost, ended by ``on_check``)."""
     context = simulator.get_mutable_context()
     station_context = station.GetMyContextFromRoot(context)
     status_port = station.GetOutputPort("command_status")
-    referee = referee_of(task, station)
+    referee = referee_of(task, station, demonstrator)
     offset0 = task.initial_grasp_offset(init)
     at_rest_since = None
     t = 0.0
@@ -395,12 +456,16 @@ def advance_until_done(simulator, task: Task, station, init: InitialState, on_ch
 
 def run_episode(scenario, seed: int, *, task: Task | None = None, meshcat=None,
                 progress=None, add_systems=None, record_path=None,
-                actor: Actor | None = None) -> tuple[EpisodeResult, EpisodeBundle]:
+                actor: Actor | None = None, operator_device=None
+                ) -> tuple[EpisodeResult, EpisodeBundle]:
     """Simulate one episode of ``scenario`` from initial state ``seed`` (R29); returns the
     result and what was built. With ``record_path`` the ForceRFT controller's decisions go
-    to an MCAP episode record. ``progress(t)`` is called at every outcome check."""
+    to an MCAP episode record. ``progress(t)`` is called at every outcome check.
+    ``operator_device``: an opened human device, left open (else the scenario's is opened
+    and closed with the episode)."""
     bundle = build_episode(scenario, seed, task=task, meshcat=meshcat,
-                           record_path=record_path, actor=actor, add_systems=add_systems)
+                           record_path=record_path, actor=actor, add_systems=add_systems,
+                           operator_device=operator_device)
     station = bundle.station
     if bundle.prior is not None:
         bundle.prior.reset(seed)
@@ -419,13 +484,17 @@ def run_episode(scenario, seed: int, *, task: Task | None = None, meshcat=None,
     finally:
         if hasattr(station, "close"):
             station.close()
+        if operator_device is None and hasattr(bundle.operator, "close_device"):
+            bundle.operator.close_device()  # a keyboard's terminal back to its mode
 
 
 def _run(simulator, context, bundle: EpisodeBundle, scenario, seed: int, progress):
     task, station, init = bundle.task, bundle.station, bundle.init
     station.set_initial_state(context)
     paced = getattr(station, "realtime", False)
-    if paced:  # the real cell runs in wall-clock time (issue 12)
+    if paced or bundle.demonstrator is not None:
+        # The real cell runs in wall-clock time (issue 12), and so does a simulation that
+        # a human drives.
         simulator.set_target_realtime_rate(1.0)
     if station.visualizer is not None:
         station.visualizer.StartRecording()
@@ -439,13 +508,14 @@ def _run(simulator, context, bundle: EpisodeBundle, scenario, seed: int, progres
         return False  # progress only watches
 
     success, stopped, lost, _ = advance_until_done(simulator, task, station, init,
-                                                   None if progress is None else report)
+                                                   None if progress is None else report,
+                                                   bundle.demonstrator)
     wall = time.perf_counter() - wall_start
     if station.visualizer is not None:
         station.visualizer.StopRecording()
         station.visualizer.PublishRecording()
     status = status_port.Eval(station_context)
-    referee = referee_of(task, station)
+    referee = referee_of(task, station, bundle.demonstrator)
     if hasattr(referee, "final_success"):  # a real cell asks its operator (R20)
         success = referee.final_success(success, stopped)
     if bundle.recorder is not None:

@@ -6,7 +6,8 @@ does not know, or a value of the wrong type, is an error, and a key left out kee
 default. Sections:
 
 - ``task``: plug_insertion | ring_on_peg | wiping;
-- ``controller``: expert | nominal | idle | force_prior | smolvla_sft;
+- ``controller``: expert | nominal | idle | force_prior | smolvla_sft | teleop (a human
+  drives the TCP with the operator's device, through the SafetyFilter: demonstrations);
 - ``seed``: the initial-state seed of ``forcerft run`` and ``draw``;
 - ``station``: ``kind: sim`` (the simulated FR3 station) and its settings (time step,
   cameras, the impedance controller and its protective stop), or ``kind: hardware`` (the
@@ -47,8 +48,10 @@ from forcerft_drake.systems.safety_filter import SafetyLimits
 # keeps them equal to controller.PRIOR_CONTROLLERS / tasks.CONTROLLERS.
 PRIOR_CONTROLLERS = ("force_prior", "smolvla_sft")
 SCRIPTED_CONTROLLERS = ("expert", "nominal", "idle")
-ALL_CONTROLLERS = (*SCRIPTED_CONTROLLERS, *PRIOR_CONTROLLERS)
+TELEOP_CONTROLLER = "teleop"  # = controller.TELEOP_CONTROLLER
+ALL_CONTROLLERS = (*SCRIPTED_CONTROLLERS, *PRIOR_CONTROLLERS, TELEOP_CONTROLLER)
 OPERATORS = ("none", "scripted", "spacemouse", "keyboard")
+HUMAN_OPERATORS = ("spacemouse", "keyboard")
 STATION_KINDS = ("sim", "hardware")
 VARIANTS = ("forcerft", "residual-imitation", "no-dw", "no-wrist")  # = rl.checkpoints'
 DIAGRAMS = Path(__file__).resolve().parents[1] / "diagrams"
@@ -312,7 +315,12 @@ def validate(s: Scenario) -> None:
                             f"controller only, not {s.controller}")
     operator = s.operator
     _one_of("operator.kind", operator.kind, OPERATORS)
-    if operator.kind != "none" and s.controller not in PRIOR_CONTROLLERS:
+    if s.controller == TELEOP_CONTROLLER:
+        if operator.kind not in HUMAN_OPERATORS:
+            raise ForceRFTError(f"operator.kind: the teleop controller is driven by a human "
+                                f"device ({' or '.join(HUMAN_OPERATORS)}), not "
+                                f"{operator.kind}")
+    elif operator.kind != "none" and s.controller not in PRIOR_CONTROLLERS:
         raise ForceRFTError(f"operator.kind: the {operator.kind} operator takes over from a "
                             f"prior controller, not {s.controller}")
     for key in ("max_speed", "max_angular_speed"):

@@ -96,6 +96,7 @@ def test_controller_choices_are_the_scenario_controllers():
 
     assert CONTROLLER_CHOICES == list(scenario.ALL_CONTROLLERS)
     assert scenario.PRIOR_CONTROLLERS == controller.PRIOR_CONTROLLERS
+    assert scenario.TELEOP_CONTROLLER == controller.TELEOP_CONTROLLER
     assert scenario.SCRIPTED_CONTROLLERS == tuple(CONTROLLERS)
     assert scenario.VARIANTS == tuple(VARIANTS)
     assert scenario.PriorSection().latency == controller.DEFAULT_LATENCY

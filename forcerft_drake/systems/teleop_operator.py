@@ -15,6 +15,13 @@ control or not; the latest press counts, so a slip can be corrected. That is R20
 annotation on a real cell, which has no privileged success predicate: the HardwareStation's
 referee ends the episode on it (``annotation``), and between episodes the same device
 answers the reset and annotation prompts (``prompt_reset``, ``prompt_annotation``).
+
+``direct=True`` is the teleop controller's demonstrator (controller.TeleopController): the
+human is in control from the first decision and for the whole episode, since there is no
+policy to hand back to; button 0 does nothing, and the target starts at the initial command
+(the SafetyFilter's first reference, so the first human command is no jump, R4). A button
+already down at the first report is not a press: a success key still held from the last
+demonstration must not end the next one at once (R20, R30).
 """
 
 from __future__ import annotations
@@ -48,17 +55,25 @@ def apply_axes(target, axes, period: float, max_speed: float, max_angular_speed:
 
 class TeleopOperator(Operator):
     def __init__(self, initial_command, device: Callable, max_speed: float = 0.05,
-                 max_angular_speed: float = 0.5, deadzone: float = 0.05):
+                 max_angular_speed: float = 0.5, deadzone: float = 0.05,
+                 direct: bool = False):
         super().__init__(initial_command)
+        self.direct = direct
         self._device = device
         self._max_speed, self._max_angular_speed = max_speed, max_angular_speed
         self._deadzone = deadzone
         # Edge detection of the buttons needs the previous report; device input is outside
         # the simulation state by nature (it cannot be replayed from a context).
-        self._buttons = (0, 0, 0, 0)
+        self._buttons = None if direct else (0, 0, 0, 0)
         self._lost = False
         self._annotation: bool | None = None
         self._takeovers = 0
+
+    def close_device(self) -> None:
+        """Release the device (a keyboard's terminal mode, a SpaceMouse's handle)."""
+        close = getattr(self._device, "close", None)
+        if close is not None:
+            close()
 
     def device_alive(self) -> bool:
         """False once the device failed to report (unplugged): a hardware station stops,
@@ -95,12 +110,14 @@ class TeleopOperator(Operator):
             self._lost = True
             return False, target
         buttons = tuple(buttons) + (0,) * max(0, 4 - len(buttons))
+        if self._buttons is None:
+            self._buttons = buttons[:4]
         pressed = [b and not p for b, p in zip(buttons[:4], self._buttons, strict=True)]
         self._buttons = buttons[:4]
         if pressed[SUCCESS] or pressed[FAILURE]:
             self._annotation = bool(pressed[SUCCESS] and not pressed[FAILURE])
-        control = in_control != bool(pressed[0])
-        if control and not in_control:
+        control = True if self.direct else in_control != bool(pressed[0])
+        if control and not in_control and not self.direct:
             self._takeovers += 1
             target = np.asarray(s, dtype=float).copy()  # take over where the robot is
         if not control:
