@@ -20,13 +20,21 @@ therefore sees the observation at t_k together with the command of the last deci
 *before* t_k; the expert's response to the observation at t_k first appears at frame k + 1.
 So the action label of frame k is the command seen at frame k + 1, and the last frame of an
 episode, which has no response, is dropped.
+
+A collection is resumable and loses nothing it saved: each kept episode is saved and the
+dataset finalized before the next begins (lerobot's ``LeRobotDataset.resume`` reopens it),
+and ``forcerft_demos.json`` records the progress atomically after every episode, because a
+human's demonstrations on a real cell cannot be recorded again for free.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import shutil
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +45,7 @@ from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageRgb8U
 
 from forcerft_drake.errors import ForceRFTError
+from forcerft_drake.outputs import write_atomic
 from forcerft_drake.systems.chunk_schedule import F_MODEL
 from forcerft_drake.systems.wrench_filter import WrenchFilter
 
@@ -47,6 +56,7 @@ DEMO_SUMMARY = "forcerft_demos.json"
 ROBOT_TYPE = "fr3_sim"
 ROBOT_TYPES = {"sim": ROBOT_TYPE, "loopback": "fr3_loopback", "hardware": "fr3"}
 EXPERT = "expert"
+DEFAULT_EPISODES = 50
 
 
 def dataset_features(width: int, height: int) -> dict:
@@ -167,6 +177,8 @@ def plant_verdict(task, result) -> bool | None:
 
 @dataclass
 class DemoCollection:
+    """A collection's progress, as ``forcerft_demos.json`` records it after every episode."""
+
     task: str
     instruction: str
     episodes_wanted: int
@@ -176,19 +188,53 @@ class DemoCollection:
     plant_success: dict = field(default_factory=dict)  # seed kept -> predicate (human demos)
     frames: int = 0
     wall_time: float = 0.0
+    first_seed: int = 0
+    fixture_error: float | None = None
+    station: dict = field(default_factory=dict)
+    already_complete: bool = False  # a --resume that found nothing to do (not recorded)
 
     @property
     def attempts(self) -> int:
         return len(self.seeds_kept) + len(self.seeds_failed)
 
+    @property
+    def next_seed(self) -> int:
+        return self.first_seed + self.attempts
 
-def collect_demos(scenario, episodes: int, out: Path, first_seed: int = 0,
+    @property
+    def complete(self) -> bool:
+        return len(self.seeds_kept) >= self.episodes_wanted
+
+    def record(self) -> dict:
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                  if f.name != "already_complete"}
+        return {**fields, "attempts": self.attempts, "next_seed": self.next_seed,
+                "complete": self.complete}
+
+    def save(self, out: Path) -> None:
+        # Atomic: a collection killed at any instant leaves the previous or the new progress.
+        write_atomic(Path(out) / DEMO_SUMMARY, json.dumps(self.record(), indent=2))
+
+
+def _station_record(config) -> dict:
+    station = "loopback" if config.loopback else config.kind
+    return {"kind": station, "time_step": config.time_step,
+            "camera_width": config.camera_width, "camera_height": config.camera_height}
+
+
+def collect_demos(scenario, episodes: int | None, out: Path, first_seed: int | None = None,
                   max_attempts: int | None = None, progress=None,
-                  fixture_error: float | None = None) -> DemoCollection:
+                  fixture_error: float | None = None, resume: bool = False) -> DemoCollection:
     """Record ``episodes`` successful demonstrations of ``scenario``'s task on its station
-    (seeds first_seed, first_seed + 1, ...) into a new LeRobotDataset at ``out``: the
-    scripted expert's, or a human's (``demonstrator``), whose device is opened once, before
-    anything is written, for all the episodes.
+    (seeds first_seed, first_seed + 1, ...; default 50 from seed 0) into a new
+    LeRobotDataset at ``out``: the scripted expert's, or a human's (``demonstrator``), whose
+    device is opened once, before anything is written, for all the episodes.
+
+    Every kept episode is saved and the dataset finalized before the next one starts, and
+    ``forcerft_demos.json`` records the progress after every episode, so an interrupted
+    collection leaves a consistent dataset of the episodes completed so far. ``resume``
+    continues such a collection from its next seed: same task, station, demonstrator and
+    fixture error; ``episodes`` (default the recorded number) may raise the target.
 
     ``fixture_error`` (m, 1 sigma per axis) replaces the insertion expert's fixture
     perception error (issue 2: 2.5 mm) for the demonstrator only: the scenes of each seed
@@ -197,6 +243,7 @@ def collect_demos(scenario, episodes: int, out: Path, first_seed: int = 0,
 
     task = make_task(scenario.task)
     who = demonstrator(scenario)
+    task_fixture_error = getattr(task, "fixture_error", None) if who == EXPERT else None
     if fixture_error is not None and who != EXPERT:
         raise ForceRFTError("--fixture-error: only the scripted expert perceives a fixture, "
                             f"not a human ({who})")
@@ -209,12 +256,25 @@ def collect_demos(scenario, episodes: int, out: Path, first_seed: int = 0,
     config = scenario.station
     if not config.cameras:
         raise ForceRFTError("demonstrations need the cameras (station.cameras: true)")
-    if episodes < 1:
+    if episodes is not None and episodes < 1:
         raise ForceRFTError("--episodes must be at least 1")
-    max_attempts = max_attempts or 3 * episodes
     out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise ForceRFTError(f"output directory {out} already exists and is not empty")
+    wanted = DemoCollection(
+        task.name, task.instruction, episodes or DEFAULT_EPISODES, demonstrator=who,
+        first_seed=0 if first_seed is None else first_seed,
+        fixture_error=getattr(task, "fixture_error", None) if who == EXPERT else None,
+        station=_station_record(config))
+    if resume:
+        summary = _resumable(out, wanted, episodes, first_seed, task_fixture_error)
+        if summary.already_complete:
+            return summary
+    else:
+        if out.exists() and (not out.is_dir() or any(out.iterdir())):
+            hint = (" (use --resume to continue an interrupted collection)"
+                    if (out / DEMO_SUMMARY).is_file() else "")
+            raise ForceRFTError(f"output directory {out} already exists and is not empty{hint}")
+        summary = wanted
+    max_attempts = max_attempts or 3 * summary.episodes_wanted
     device = None
     if who != EXPERT:
         from forcerft_drake.episode import check_station_devices, open_operator_device
@@ -222,59 +282,158 @@ def collect_demos(scenario, episodes: int, out: Path, first_seed: int = 0,
         check_station_devices(scenario)  # a wrong address: one line, nothing written
         device = open_operator_device(scenario.operator)
     try:
-        return _collect(scenario, task, who, device, episodes, out, first_seed, max_attempts,
-                        progress)
+        return _collect(scenario, task, summary, device, out, max_attempts, progress)
     finally:
         if device is not None and hasattr(device, "close"):
             device.close()
 
 
-def _collect(scenario, task, who, device, episodes, out, first_seed, max_attempts, progress):
+def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
+               first_seed: int | None, task_fixture_error: float | None) -> DemoCollection:
+    """The recorded progress of ``out``, after the checks that make continuing it give the
+    dataset one uninterrupted collection would have given; each failure is one line and
+    changes nothing. A complete one comes back ``already_complete``, unchecked: nothing
+    will be added to it."""
+    path = out / DEMO_SUMMARY
+    if not path.is_file():
+        raise ForceRFTError(f"{out}: nothing to resume (no {DEMO_SUMMARY})")
+    try:
+        saved = json.loads(path.read_text())
+        kept, failed = list(saved["seeds_kept"]), list(saved["seeds_failed"])
+        # Older files, written only at the end of a whole run, lack the keys that were
+        # then always the same: seeds from first_seed, the simulated station, the expert
+        # with the task's own fixture error.
+        recorded_first = saved.get("first_seed", min(kept + failed, default=0))
+        summary = DemoCollection(
+            saved["task"], saved["instruction"], int(saved["episodes_wanted"]), kept, failed,
+            saved.get("demonstrator", EXPERT), dict(saved.get("plant_success", {})),
+            int(saved.get("frames", 0)), float(saved.get("wall_time", 0.0)), recorded_first,
+            saved.get("fixture_error", task_fixture_error),
+            {"kind": "sim", **saved["station"]})
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise ForceRFTError(f"{path}: not a collect-demos progress file ({error})") from None
+    if episodes is not None:
+        summary.episodes_wanted = episodes
+    if summary.complete:
+        summary.already_complete = True
+        return summary
+    for name, now in (("task", wanted.task), ("demonstrator", wanted.demonstrator),
+                      ("fixture error", wanted.fixture_error)):
+        then = getattr(summary, name.replace(" ", "_"))
+        if then != now:
+            raise ForceRFTError(f"--resume: {out} was collected with {name} {then}, "
+                                f"not {now}; nothing changed")
+    for key, now in wanted.station.items():
+        if summary.station.get(key) != now:
+            raise ForceRFTError(f"--resume: {out} was collected with station {key} "
+                                f"{summary.station.get(key)}, not {now}; nothing changed")
+    if first_seed is not None and first_seed != summary.first_seed:
+        raise ForceRFTError(f"--resume: {out} was collected from first seed "
+                            f"{summary.first_seed}, not {first_seed}; nothing changed")
+    total = _saved_episodes(out)
+    if total != len(summary.seeds_kept):
+        # Only a kill during the second of a save gets here (signals wait for it).
+        raise ForceRFTError(f"--resume: {out} holds {total} episodes but {DEMO_SUMMARY} "
+                            f"records {len(summary.seeds_kept)}; nothing changed")
+    return summary
+
+
+def _saved_episodes(out: Path) -> int:
+    try:
+        return int(json.loads((out / "meta" / "info.json").read_text())["total_episodes"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """Ctrl-C, a closed terminal (SIGHUP) or a kill (SIGTERM) during a save take effect
+    after it: lerobot's save is not atomic, and half of one would break the dataset."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = {}
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+        number = getattr(signal, name, None)
+        if number is not None and signal.getsignal(number) is not None:
+            previous[number] = signal.signal(number, lambda sig, frame: caught.append(sig))
+    try:
+        yield
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
+        if caught:
+            signal.raise_signal(caught[0])
+
+
+def _clear_empty_collection(out: Path) -> None:
+    """Remove ``out``, empty or a collection without a kept episode; lerobot creates the
+    root itself and refuses an existing one."""
+    ours = {"meta", "data", "videos", "images", DEMO_SUMMARY}
+    strangers = [p.name for p in out.iterdir()
+                 if p.name not in ours and not p.name.startswith(f".{DEMO_SUMMARY}.")]
+    if strangers:
+        raise ForceRFTError(f"{out} holds {strangers[0]}, which collect-demos did not write; "
+                            "nothing changed")
+    shutil.rmtree(out)
+
+
+def _collect(scenario, task, summary, device, out, max_attempts, progress):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     config = scenario.station
-    if out.exists():
-        out.rmdir()  # lerobot creates the root itself and refuses an existing one
-    summary = DemoCollection(task.name, task.instruction, episodes, demonstrator=who)
+    repo_id = f"forcerft/{task.name}_demos"
     start = time.perf_counter()
-    station = "loopback" if config.loopback else config.kind
-    dataset = LeRobotDataset.create(
-        f"forcerft/{task.name}_demos", fps=round(F_MODEL), root=out,
-        robot_type=ROBOT_TYPES[station],
-        features=dataset_features(config.camera_width, config.camera_height),
-        use_videos=True, video_backend="pyav")
+    dataset = None  # lerobot's writer: open from create to the first save, and during a save
+    if not summary.seeds_kept:
+        if out.exists():
+            _clear_empty_collection(out)  # one begun by an interrupted run: nothing to keep
+        dataset = LeRobotDataset.create(
+            repo_id, fps=round(F_MODEL), root=out,
+            robot_type=ROBOT_TYPES[summary.station["kind"]],
+            features=dataset_features(config.camera_width, config.camera_height),
+            use_videos=True, video_backend="pyav")
+    else:
+        # Staged frames of an episode whose save never ran would be encoded into the next.
+        shutil.rmtree(out / "images", ignore_errors=True)
+    previous_wall = summary.wall_time
+    summary.save(out)
     try:
-        seed = first_seed
-        while len(summary.seeds_kept) < episodes:
+        while not summary.complete:
             if summary.attempts >= max_attempts:
                 raise ForceRFTError(
-                    f"only {len(summary.seeds_kept)} of {episodes} demonstrations succeeded "
-                    f"in {max_attempts} attempts")
+                    f"only {len(summary.seeds_kept)} of {summary.episodes_wanted} "
+                    f"demonstrations succeeded in {max_attempts} attempts (kept in {out}; "
+                    "--resume with a larger --max-attempts continues)")
+            seed = summary.next_seed
             result, frames = record_episode(scenario, seed, task, device)
             if result.success and frames:
-                for frame in frames:
-                    dataset.add_frame({**frame, "task": task.instruction})
-                # A process pool forked from this multi-threaded process can deadlock.
-                dataset.save_episode(parallel_encoding=False)
-                summary.seeds_kept.append(seed)
-                summary.frames += len(frames)
-                if who != EXPERT:
-                    summary.plant_success[str(seed)] = plant_verdict(task, result)
+                with _signals_held():
+                    if dataset is None:
+                        dataset = LeRobotDataset.resume(repo_id, root=out,
+                                                        video_backend="pyav")
+                    for frame in frames:
+                        dataset.add_frame({**frame, "task": task.instruction})
+                    # A process pool forked from this multi-threaded process can deadlock.
+                    dataset.save_episode(parallel_encoding=False)
+                    # Finalized after every episode, the dataset on disk is whole between
+                    # episodes, whatever ends the process.
+                    dataset.finalize()
+                    dataset = None
+                    summary.seeds_kept.append(seed)
+                    summary.frames += len(frames)
+                    if summary.demonstrator != EXPERT:
+                        summary.plant_success[str(seed)] = plant_verdict(task, result)
+                    summary.wall_time = previous_wall + time.perf_counter() - start
+                    summary.save(out)
             else:
                 summary.seeds_failed.append(seed)
+                summary.wall_time = previous_wall + time.perf_counter() - start
+                summary.save(out)
             if progress is not None:
                 progress(summary, result)
-            seed += 1
-    except BaseException:
-        dataset.finalize()
-        shutil.rmtree(out, ignore_errors=True)  # a partial dataset must not look complete
-        raise
-    dataset.finalize()
-    summary.wall_time = time.perf_counter() - start
-    record = {**summary.__dict__, "attempts": summary.attempts,
-              "fixture_error": getattr(task, "fixture_error", None) if who == EXPERT else None,
-              "station": {"kind": station, "time_step": config.time_step,
-                          "camera_width": config.camera_width,
-                          "camera_height": config.camera_height}}
-    (out / DEMO_SUMMARY).write_text(json.dumps(record, indent=2))
+    finally:
+        if dataset is not None:
+            dataset.finalize()
     return summary
