@@ -200,7 +200,7 @@ def cmd_evaluate(args) -> int:
 def cmd_collect_demos(args) -> int:
     from tqdm import tqdm
 
-    from forcerft_drake.demos import collect_demos
+    from forcerft_drake.demos import DEMO_SUMMARY, collect_demos
 
     # An unknown task fails before anything is created; --operator makes the human the
     # demonstrator, through the teleop controller.
@@ -210,16 +210,32 @@ def cmd_collect_demos(args) -> int:
 
     def progress(summary, result):
         if not bars:
-            bars.append(tqdm(total=args.episodes, unit="demo", disable=args.quiet))
+            bars.append(tqdm(total=summary.episodes_wanted, unit="demo", disable=args.quiet))
         bars[0].set_postfix(attempts=summary.attempts, failed=len(summary.seeds_failed))
         bars[0].update(len(summary.seeds_kept) - bars[0].n)
 
     try:
         summary = collect_demos(scenario, args.episodes, Path(args.out), args.first_seed,
-                                args.max_attempts, progress, args.fixture_error)
+                                args.max_attempts, progress, args.fixture_error,
+                                resume=args.resume)
+    except KeyboardInterrupt:
+        for bar in bars:
+            bar.close()
+        progress_file = Path(args.out) / DEMO_SUMMARY
+        if not progress_file.is_file():
+            print("forcerft: interrupted; nothing was written", file=sys.stderr)
+            return 130
+        kept = json.loads(progress_file.read_text())["seeds_kept"]
+        print(f"forcerft: interrupted: {len(kept)} demonstrations kept in {args.out}; "
+              "the same command with --resume continues", file=sys.stderr)
+        return 130
     finally:
         for bar in bars:
             bar.close()
+    if summary.already_complete:
+        print(f"{args.out}: already complete ({len(summary.seeds_kept)} demonstrations, "
+              f"{summary.episodes_wanted} wanted); nothing to do")
+        return 0
     print(f"{summary.task}: {len(summary.seeds_kept)} demonstrations "
           f"({summary.demonstrator}) from {summary.attempts} "
           f"attempts ({summary.frames} frames, {summary.wall_time:.0f} s); wrote {args.out}")
@@ -308,12 +324,39 @@ def cmd_online(args) -> int:
     return 0
 
 
+def _failed_units(out: Path) -> dict[str, str]:
+    from forcerft_drake import reproduce
+
+    return {p.name.removesuffix(".failed.json"): json.loads(p.read_text())["error"]
+            for p in sorted((out / reproduce.UNITS).glob("*.failed.json"))}
+
+
+def _units_code(out: Path) -> list[str] | None:
+    from forcerft_drake import reproduce
+
+    path = out / reproduce.CODE_FILE
+    return json.loads(path.read_text())["versions"] if path.is_file() else None
+
+
 def cmd_reproduce(args) -> int:
     from tqdm import tqdm
 
     from forcerft_drake import reproduce
-    from forcerft_drake.report import write_report
+    from forcerft_drake.report import code_version, write_report
 
+    out = Path(args.out)
+    if args.report_only:
+        # The settings are the directory's own, so nothing on the command line can make
+        # the report disagree with the units it renders.
+        saved = out / reproduce.PLAN_FILE
+        if not saved.is_file():
+            raise ForceRFTError(f"--report-only: {out} holds no reproduction (no {saved.name})")
+        config = reproduce.ReproduceConfig(**json.loads(saved.read_text()))
+        done = reproduce.load_done(out)
+        report = write_report(out, config, done, _failed_units(out),
+                              units_code=_units_code(out))
+        print(f"reproduce: rendered {report} from {len(done)} unit files; ran nothing")
+        return 0
     unknown = sorted(set(args.tasks) - set(reproduce.TASKS))
     if unknown:
         raise ForceRFTError(f"--tasks: unknown task(s) {', '.join(unknown)} (choose from "
@@ -329,7 +372,6 @@ def cmd_reproduce(args) -> int:
         for name in (f"{task}.yaml", f"{task}_operator.yaml"):
             if not (config.scenario_dir() / name).is_file():
                 raise ForceRFTError(f"--scenarios: {config.scenario_dir() / name} not found")
-    out = Path(args.out)
     if args.dry_run:
         done = reproduce.load_done(out) if (out / reproduce.PLAN_FILE).is_file() else {}
         plan = reproduce.estimate(config, done)
@@ -339,6 +381,7 @@ def cmd_reproduce(args) -> int:
             indent=2))
         return 0
     reproduce.start(out, config)
+    reproduce.note_code_version(out, code_version())
     executor = reproduce.make_executor(args.jobs, args.ray)
     try:
         with tqdm(unit="unit", disable=args.quiet) as bar:
@@ -350,9 +393,8 @@ def cmd_reproduce(args) -> int:
                                        log=lambda m: print(m, file=sys.stderr))
     finally:
         executor.shutdown()
-    failed = {p.name.removesuffix(".failed.json"): json.loads(p.read_text())["error"]
-              for p in sorted((out / reproduce.UNITS).glob("*.failed.json"))}
-    report = write_report(out, config, reproduce.load_done(out), failed)
+    report = write_report(out, config, reproduce.load_done(out), _failed_units(out),
+                          units_code=_units_code(out))
     print(f"reproduce: {counts['done']} units done, {counts['failed']} failed, "
           f"{counts['blocked']} blocked; wrote {report}")
     return 1 if counts["failed"] else 0
@@ -477,14 +519,22 @@ def build_parser() -> argparse.ArgumentParser:
         "(30 Hz, two RGB videos through pyav, observation.state, observation.wrench, action). "
         "With --operator (or controller: teleop), and always on a hardware station, a human "
         "drives the TCP with the device instead and annotates each episode: y / button 2 "
-        "keeps it, n / button 3 discards it (docs/hardware.md).")
+        "keeps it, n / button 3 discards it (docs/hardware.md). Every kept episode is saved "
+        "at once, and forcerft_demos.json records the progress: an interrupted collection "
+        "keeps its episodes, and --resume continues it.")
     _add_scenario_arguments(demos, task=True)
-    demos.add_argument("--episodes", type=int, default=50, help="successful episodes to keep")
-    demos.add_argument("--out", required=True, help="dataset directory, must be new or empty")
-    demos.add_argument("--first-seed", type=int, default=0,
+    demos.add_argument("--episodes", type=int,
+                       help="successful episodes to keep (default 50; with --resume the "
+                       "recorded number)")
+    demos.add_argument("--out", required=True,
+                       help="dataset directory, must be new or empty (or --resume)")
+    demos.add_argument("--first-seed", type=int,
                        help="first initial-state seed (default 0; evaluation uses 1000+)")
     demos.add_argument("--max-attempts", type=int,
-                       help="give up after this many episodes (default 3x --episodes)")
+                       help="give up after this many episodes in all (default 3x --episodes)")
+    demos.add_argument("--resume", action="store_true",
+                       help="continue an interrupted collection from its next seed (same "
+                       "task, station, demonstrator and fixture error)")
     demos.add_argument("--operator", choices=["spacemouse", "keyboard"],
                        help="a human demonstrates with this device (keys controller: "
                        "teleop, operator.kind)")
@@ -576,6 +626,9 @@ def build_parser() -> argparse.ArgumentParser:
                      "local Ray with --jobs CPUs), auto, or a cluster address")
     rep.add_argument("--dry-run", action="store_true", help="print the plan, what is done "
                      "and the estimated wall time; run nothing")
+    rep.add_argument("--report-only", action="store_true", help="re-render DIR/report.md "
+                     "and its figures from DIR's unit files and records with DIR's own "
+                     "settings (plan.json); run nothing")
     rep.add_argument("--quiet", action="store_true")
     rep.set_defaults(func=cmd_reproduce)
 

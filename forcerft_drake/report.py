@@ -1,7 +1,9 @@
 """The reproduction's report (``forcerft reproduce``): Table I and Table II beside the
 paper's numbers (R31), Wilson 95 % intervals on every count, Fisher's exact test of ForceRFT
 against the force prior and against residual imitation, outcome breakdowns, checkpoint
-curves, bar charts and per-run learning curves, from the unit result files alone.
+curves, bar charts and per-run learning curves, from the unit result files alone; and, for
+every adjacent pair of Table I where the paper's order does not hold or is not separated, a
+paragraph of why, from the result files and the trials' MCAP records where there are any.
 
 ``DIR/report.md`` and ``DIR/figures/*.png``. The report names the code version, the scenario
 files (with content hashes) and the seeds, so that two reports can be compared.
@@ -11,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 from pathlib import Path
 
 from forcerft_drake.outputs import content_hash, package_version, write_atomic
@@ -28,6 +31,12 @@ LABELS = {"smolvla_sft": "SmolVLA-SFT", "force_prior": "force-conditioned prior"
           "residual-imitation": "residual imitation", "forcerft": "ForceRFT",
           "no-dw": "ForceRFT without Δw", "no-wrist": "ForceRFT without wrist feedback"}
 Z95 = 1.959963984540054
+SEPARATED_P = 0.05  # an adjacent pair of Table I is "separated" below this Fisher p
+OFFSET_KEYS = {"plug_offset_xy": "plug_bottom_height", "ring_offset_xy": "ring_bottom_height"}
+RESTING = {"plug_insertion": "on the socket's rim", "ring_on_peg": "on the peg's top"}
+ENTRY_TOLERANCE = 1e-3  # m: a failure this close to the entry height never went in
+AT_BOUND = 0.95  # a residual axis at this fraction of c_res counts as at the bound
+LAST_SECOND = 1.0  # s: the failures' contact force is read over their last second
 
 
 def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
@@ -104,7 +113,241 @@ def _code_version(root: Path) -> str:
     return f"{version} ({commit}{', modified' if dirty.strip() else ''})" if commit else version
 
 
-def write_report(out: Path, config, done: dict, failed: dict[str, str] | None = None) -> Path:
+def code_version() -> str:
+    """This checkout's package version and git commit."""
+    return _code_version(Path(__file__).resolve().parents[1])
+
+
+def _median(values):
+    return statistics.median(values) if values else None
+
+
+def _mm(value: float) -> str:
+    return f"{1000 * value:.1f}"
+
+
+def _pct(value: float) -> str:
+    return f"{100 * value:.0f}"
+
+
+def _p(value: float) -> str:
+    return f"{value:.3g}"
+
+
+def _outcome_text(results: list[dict], task: str) -> str:
+    """"26 timeouts (25 resting on the socket's rim), 1 protective stop (force)"."""
+    counts: dict[str, int] = {}
+    for r in results:
+        if not r["success"]:
+            counts[outcome(r)] = counts.get(outcome(r), 0) + 1
+    if not counts:
+        return "no failures"
+    parts = []
+    for name, count in sorted(counts.items(), key=lambda item: (-item[1], item[0])):
+        plural = (name.replace("timeout", "timeouts").replace("reset", "resets")
+                  .replace("stop", "stops") if count != 1 else name)
+        text = f"{count} {plural}"
+        if name == "timeout" and task in RESTING:
+            resting = sum(_at_entry(r) is True for r in results
+                          if not r["success"] and outcome(r) == "timeout")
+            if resting:
+                text += f" ({resting} resting {RESTING[task]})"
+        parts.append(text)
+    return ", ".join(parts)
+
+
+def _offset_height(result: dict) -> tuple[float | None, float | None]:
+    """The held object's final lateral offset from the fixture's axis and its height above
+    full insertion (m), where the task reports them."""
+    state = result.get("final_task_state") or {}
+    for key, height in OFFSET_KEYS.items():
+        if key in state:
+            return math.hypot(*state[key]), state.get(height)
+    return None, None
+
+
+def _entry_height(result: dict) -> float | None:
+    params = (result.get("initial_state") or {}).get("params") or {}
+    if "entry_z" not in params:
+        return None
+    return params["entry_z"] - params.get("goal_depth_z", 0.0)
+
+
+def _at_entry(result: dict) -> bool | None:
+    """Whether a failed trial ended with the object not inserted at all: at or above the
+    fixture's entry height (None where the result does not say)."""
+    _, height = _offset_height(result)
+    entry = _entry_height(result)
+    if height is None or entry is None:
+        return None
+    return height >= entry - ENTRY_TOLERANCE
+
+
+def _record_facts(out: Path, results: list[dict], bound: dict | None) -> dict:
+    """From the trials' MCAP records: how much of R16's bound the residual used (per
+    autonomous decision, its largest axis over c_res), the lateral shift it gave the
+    command, and the failures' contact force over their last second."""
+    from forcerft_drake.records import RecordError, read_episode
+
+    facts = {"records": 0, "use": [], "lateral_mm": [], "at_bound": 0, "decisions": 0,
+             "force": []}
+    for result in results:
+        if not result.get("record"):
+            continue
+        try:
+            record = read_episode(out / result["record"])
+        except (RecordError, OSError):
+            continue
+        facts["records"] += 1
+        autonomous = [d for d in record.decisions if d.get("mode") == "autonomous"]
+        if bound is not None:
+            c_res, mm = bound["c_res"], bound["translation_mm"]
+            for d in autonomous:
+                use = [abs(v) / c_res for v in d["residual"][:6]]
+                facts["use"].append(max(use))
+                facts["at_bound"] += max(use) >= AT_BOUND
+                facts["lateral_mm"].append(math.hypot(use[0] * mm[0], use[1] * mm[1]))
+            facts["decisions"] += len(autonomous)
+        if not result["success"] and record.decisions:
+            end = record.decisions[-1]["t_feedback"]
+            last = [math.hypot(*d["w"][:3]) for d in record.decisions
+                    if d["t_feedback"] >= end - LAST_SECOND]
+            facts["force"].append(statistics.median(last))
+    return facts
+
+
+def why_paragraphs(out: Path, config, done: dict, final, bound_of) -> list[str]:
+    """One paragraph per task and adjacent pair of the paper's order (ForceRFT > residual
+    imitation > force prior > SmolVLA-SFT) that is reversed, tied, or not separated
+    (Fisher p >= SEPARATED_P), built from the numbers of the result files and records.
+    ``bound_of(task)``: R16's bound (``reproduce.residual_bound_summary``) or None."""
+    order = list(reversed(PAPER_TABLE1))  # ForceRFT first
+    lines = []
+    for task in config.tasks:
+        task_lines = []
+        for high, low in zip(order, order[1:], strict=False):
+            a, b = final(task, high), final(task, low)
+            if not (a and b):
+                continue
+            (ka, na), (kb, nb) = _count(a), _count(b)
+            p = fisher_exact(ka, na, kb, nb)
+            if ka > kb and p < SEPARATED_P:
+                continue
+            task_lines.append(_why(out, done, task, (high, a), (low, b), p,
+                                   bound_of(task)))
+        if task_lines:
+            lines += task_lines
+        elif all(final(task, m) for m in order):
+            lines.append(f"- **{task}**: every adjacent pair is in the paper's order and "
+                         f"separated (Fisher p < {SEPARATED_P:g}).")
+    return lines
+
+
+def _why(out, done, task, high, low, p, bound) -> str:
+    from forcerft_drake.reproduce import PRIOR_METHODS
+
+    (ma, a), (mb, b) = high, low
+    la, lb = LABELS[ma], LABELS[mb]
+    (ka, na), (kb, nb) = _count(a), _count(b)
+    (loa, hia), (lob, hib) = wilson(ka, na), wilson(kb, nb)
+    verdict = ("reversed" if ka < kb else "tied, not separated" if ka == kb else
+               "in the paper's order but not separated")
+    overlap = "overlap" if loa <= hib and lob <= hia else "do not overlap"
+    text = [f"- **{task}, {la} vs {lb}:** {ka}/{na} vs {kb}/{nb}, {verdict} (Fisher p = "
+            f"{_p(p)}; Wilson 95 % intervals {_pct(loa)}–{_pct(hia)} % and "
+            f"{_pct(lob)}–{_pct(hib)} % {overlap})."]
+    text.append(f"Failures: {la} {_outcome_text(a, task)}; {lb} {_outcome_text(b, task)}.")
+
+    lateral = {}
+    for method, results in ((ma, a), (mb, b)):
+        failures = [_offset_height(r) for r in results if not r["success"]]
+        lateral[method] = _median([o for o, _ in failures if o is not None])
+        heights = [h for _, h in failures if h is not None]
+        lateral[method, "height"] = _median(heights)
+    if lateral[ma] is not None and lateral[mb] is not None:
+        sentence = (f"The failures end a median {_mm(lateral[ma])} and {_mm(lateral[mb])} mm "
+                    "off the fixture's axis")
+        if lateral[ma, "height"] is not None and lateral[mb, "height"] is not None:
+            sentence += (f", {_mm(lateral[ma, 'height'])} and {_mm(lateral[mb, 'height'])} "
+                         "mm above full insertion")
+        if bound is not None:
+            reach = max(bound["translation_mm"][:2]) / 1000
+            beyond = min(lateral[ma], lateral[mb]) > reach * math.sqrt(2)
+            source = (" (from the scenario's prior as it is now: these trials predate "
+                      "recording it)" if bound.get("source") == "scenario" else "")
+            sentence += (f"; the residual's bound (R16) is {_mm(reach)} mm per lateral axis"
+                         f"{source}"
+                         f"{', so those offsets are beyond its reach' if beyond else ''}")
+        text.append(sentence + ".")
+    inked = {}
+    for method, results in ((ma, a), (mb, b)):
+        states = [r.get("final_task_state") or {} for r in results if not r["success"]]
+        inked[method] = _median([st["cells_remaining"] / st["cells_total"] for st in states
+                                 if st.get("cells_total")])
+    if inked[ma] is not None and inked[mb] is not None:
+        text.append(f"The failures leave a median {_pct(inked[ma])} and {_pct(inked[mb])} % "
+                    "of the board's cells inked.")
+
+    times = {m: _median([r["duration"] for r in rs if r["success"]]) for m, rs in
+             ((ma, a), (mb, b))}
+    if any(t is not None for t in times.values()):
+        shown = [f"{LABELS[m]} {t:.1f} s" if t is not None else f"{LABELS[m]} –"
+                 for m, t in times.items()]
+        text.append(f"Median time to success: {', '.join(shown)}.")
+
+    by_seed = ({r["unit"]["seed"]: r["success"] for r in a},
+               {r["unit"]["seed"]: r["success"] for r in b})
+    common = sorted(set(by_seed[0]) & set(by_seed[1]))
+    if common:
+        same = sum(by_seed[0][s] == by_seed[1][s] for s in common)
+        states = ({r["unit"]["seed"]: r.get("final_task_state") for r in a},
+                  {r["unit"]["seed"]: r.get("final_task_state") for r in b})
+        identical = sum(bool(states[0][s]) and states[0][s] == states[1][s] for s in common)
+        sentence = f"Per seed they agree on {same} of {len(common)} trials"
+        if identical:
+            # Bit-equal final states mean the two controllers drove the same episode.
+            sentence += f", with identical final task states on {identical}"
+        text.append(sentence + ".")
+
+    takeovers = [sum(r.get("takeovers", 0) for r in rs) for rs in (a, b)]
+    if any(takeovers):
+        text.append(f"Takeovers in these autonomous trials: {takeovers[0]} and "
+                    f"{takeovers[1]}.")
+
+    forces = {}
+    for method, results in ((ma, a), (mb, b)):
+        facts = _record_facts(out, results, bound)
+        forces[method] = _median(facts["force"])
+        online = done.get(f"online__{task}__{method}")
+        if online is not None:
+            c = online["counters"]
+            cycles = int(online["final"].split("_")[1])
+            run = (f"{LABELS[method]}'s online run: {c['episodes']} episodes, "
+                   f"{c['takeovers']} takeovers and {cycles} joint cycles in "
+                   f"{c['sim_seconds'] / 60:.1f} simulated minutes")
+            if "imitation_updates" in c:
+                run += f" ({c['imitation_updates']} imitation updates)"
+            text.append(run + ".")
+        if online is not None or method not in PRIOR_METHODS:
+            if facts["decisions"]:
+                text.append(
+                    f"{LABELS[method]}'s residual used a median "
+                    f"{_pct(statistics.median(facts['use']))} % of its bound (a lateral "
+                    f"shift of {statistics.median(facts['lateral_mm']):.2f} mm) over "
+                    f"{facts['decisions']} autonomous decisions in {facts['records']} "
+                    f"trial records, at the bound in "
+                    f"{_pct(facts['at_bound'] / facts['decisions'])} % of them.")
+            elif not facts["records"]:
+                text.append(f"{LABELS[method]}'s trials have no records, so how far its "
+                            "residual moved the command is not known here.")
+    if forces[ma] is not None and forces[mb] is not None:
+        text.append(f"Median contact force over the failures' last second: "
+                    f"{forces[ma]:.1f} and {forces[mb]:.1f} N.")
+    return " ".join(t[0].upper() + t[1:] for t in text)
+
+
+def write_report(out: Path, config, done: dict, failed: dict[str, str] | None = None,
+                 units_code: list[str] | None = None) -> Path:
     """Write ``out/report.md`` and its figures; returns the report's path."""
     from forcerft_drake.reproduce import FINAL, PRIOR_METHODS, online_variants
 
@@ -117,7 +360,14 @@ def write_report(out: Path, config, done: dict, failed: dict[str, str] | None = 
         return trials.get((task, method, "" if method in PRIOR_METHODS else FINAL))
 
     lines = ["# ForceRFT reproduction", ""]
-    lines += [f"- Code: forcerft_drake {_code_version(Path(__file__).resolve().parents[1])}",
+    here = code_version()
+    if units_code and units_code != [here]:
+        # Re-rendered (--report-only) or resumed by other code: both are named.
+        lines += [f"- Code: units run by forcerft_drake {', then '.join(units_code)}; this "
+                  f"report rendered by {here}"]
+    else:
+        lines += [f"- Code: forcerft_drake {here}"]
+    lines += [
               f"- Trials per setting: {config.trials}, seeds {config.first_seed}–"
               f"{config.first_seed + config.trials - 1}; online budget "
               f"{config.budget_minutes:g} simulated minutes per run (R29, R30)",
@@ -163,6 +413,14 @@ def write_report(out: Path, config, done: dict, failed: dict[str, str] | None = 
         order = (" > " if held else ", ").join(
             f"{LABELS[m]} {c}" for m, c in zip(reversed(methods), counts, strict=True))
         lines.append(f"- {task}: {'holds' if held else 'does **not** hold'} ({order}).")
+    why = why_paragraphs(out, config, done, final, lambda task: _bound(
+        config, task, [r for m in methods for r in (final(task, m) or [])]))
+    if why:
+        lines += ["", "### Where the order does not hold, and why", "",
+                  "Each adjacent pair of the paper's order that is reversed, tied or not "
+                  f"separated (Fisher p ≥ {SEPARATED_P:g}), from the result files and, where "
+                  "the trials have them, their MCAP records (`records/`).", ""]
+        lines += why
 
     # Table II
     if any(t == "plug_insertion" for t in config.tasks) and config.ablations:
@@ -222,6 +480,18 @@ def write_report(out: Path, config, done: dict, failed: dict[str, str] | None = 
     path = out / "report.md"
     write_atomic(path, "\n".join(lines) + "\n")
     return path
+
+
+def _bound(config, task: str, results: list[dict]) -> dict | None:
+    """R16's bound as the trials ran it, or (results written before trials carried it) as
+    the task's scenario gives it now."""
+    from forcerft_drake.reproduce import scenario_residual_bound
+
+    for result in results:
+        if result.get("residual_bound"):
+            return result["residual_bound"]
+    bound = scenario_residual_bound(config, task)
+    return None if bound is None else {**bound, "source": "scenario"}
 
 
 def _curve(trials, task: str, online: dict) -> list[tuple[int, int, int]]:

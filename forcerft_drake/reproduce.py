@@ -48,6 +48,8 @@ ABLATION_TASK = "plug_insertion"
 CURVE_EVERY = 500  # joint cycles between the curve's checkpoints (R30)
 FINAL = "final"
 UNITS, ONLINE, PLAN_FILE = "units", "online", "plan.json"
+RECORDS = "records"  # a trial's MCAP record: DIR/records/<unit>.mcap
+CODE_FILE = "code.json"  # the code versions that ran units here
 
 
 @dataclass
@@ -148,18 +150,56 @@ def run_unit(unit: Unit, config: ReproduceConfig, out: Path) -> dict:
     return result
 
 
+def record_path(out: Path, unit: Unit) -> Path:
+    return Path(out) / RECORDS / f"{unit.id}.mcap"
+
+
+def residual_bound_summary(action_std) -> dict:
+    """R16's c_res and what it allows per translation axis in mm (c_res · σ_j)."""
+    from forcerft_drake.actions import residual_bound
+
+    c_res = residual_bound(action_std)
+    return {"c_res": c_res,
+            "translation_mm": [1000.0 * c_res * float(s) for s in list(action_std)[:3]]}
+
+
+def scenario_residual_bound(config: ReproduceConfig, task: str) -> dict | None:
+    """The bound of the force prior the task's scenario names now: for results written
+    before trials carried their own (``residual_bound``)."""
+    from forcerft_drake.controller import resolve_prior
+    from forcerft_drake.prior.demo_data import PriorStats
+    from forcerft_drake.scenario import load_scenario
+
+    try:
+        scenario = load_scenario(config.scenario_dir() / f"{task}.yaml")
+        checkpoint = resolve_prior(task, "force_prior", scenario.prior.checkpoint)
+        return residual_bound_summary(PriorStats.load(checkpoint).action.std)
+    except (ForceRFTError, OSError, ValueError):
+        return None
+
+
 def _run_trial(unit: Unit, config: ReproduceConfig, out: Path) -> dict:
     from forcerft_drake.episode import run_episode
+    from forcerft_drake.records import PART_SUFFIX
     from forcerft_drake.scenario import load_scenario
 
     overrides = {"controller": unit.method if unit.method in PRIOR_METHODS else "force_prior"}
     if unit.checkpoint:
         overrides["actor.checkpoint"] = str(_checkpoint_dir(out, unit).resolve())
     scenario = load_scenario(config.scenario_dir() / f"{unit.task}.yaml", overrides)
-    result, _ = run_episode(scenario, unit.seed)
+    record = record_path(out, unit)
+    record.parent.mkdir(parents=True, exist_ok=True)
+    # A record without a result file is from an attempt that was killed or raised: this
+    # attempt writes it again (the recorder refuses to overwrite).
+    record.unlink(missing_ok=True)
+    record.with_name(record.name + PART_SUFFIX).unlink(missing_ok=True)
+    result, bundle = run_episode(scenario, unit.seed, record_path=record)
     data = result.to_dict()
     timing = {"wall_time": data.pop("wall_time"),
               "real_time_factor": data.pop("real_time_factor")}
+    # Relative, so the result is the same on every executor and the directory can move.
+    data["record"] = record.relative_to(out).as_posix()
+    data["residual_bound"] = residual_bound_summary(bundle.prior.stats.action.std)
     return {**data, "timing": timing}
 
 
@@ -279,6 +319,15 @@ def start(out: Path, config: ReproduceConfig) -> None:
         raise ForceRFTError(f"output directory {out} already exists and is not a reproduction")
     (out / UNITS).mkdir(parents=True, exist_ok=True)
     write_atomic(saved, json.dumps(settings, indent=2))
+
+
+def note_code_version(out: Path, version: str) -> None:
+    """Append ``version`` to ``out/code.json`` unless it is the last one there: a report
+    re-rendered later by other code still names the code that ran the units."""
+    path = Path(out) / CODE_FILE
+    versions = json.loads(path.read_text())["versions"] if path.is_file() else []
+    if not versions or versions[-1] != version:
+        write_atomic(path, json.dumps({"versions": [*versions, version]}, indent=1))
 
 
 def execute(out: Path, config: ReproduceConfig, executor, runner=run_unit,

@@ -171,5 +171,242 @@ def test_a_tiny_real_plan_end_to_end(tmp_path):
         k = sum(r["success"] for r in done.values()
                 if r["unit"]["kind"] == "trial" and r["unit"]["method"] == method)
         assert f"| {label} | {k}/2 [" in report
+    # Every trial wrote its MCAP record, and the report reads them where the order fails.
+    from forcerft_drake.records import read_episode
+
+    for result in done.values():
+        if result["unit"]["kind"] == "trial":
+            assert read_episode(out / result["record"]).decisions
+            assert result["residual_bound"]["c_res"] > 0
+    if "### Where the order does not hold, and why" in report:
+        assert "trials have no records" not in report
     assert cli.main(argv) == 0  # a second call finds everything done
     assert len(reproduce.load_done(out)) == len(done)
+
+
+# -- the report's "why" paragraphs -------------------------------------------------------------
+BOUND = {"c_res": 0.05, "translation_mm": [0.6, 0.6, 0.6]}
+RING_ENTRY = {"entry_z": 0.05, "goal_depth_z": 0.01}  # the peg's top 40 mm above its seat
+
+
+def _trial(task, method, seed, success, kind="timeout", offset=(0.0, 0.0), height=0.0,
+           duration=None, record=None):
+    key = "plug" if task == "plug_insertion" else "ring"
+    result = {"success": success, "protective_stop": kind == "force",
+              "stop_cause": "force" if kind == "force" else "none",
+              "timed_out": kind == "timeout" and not success,
+              "reset_needed": kind == "reset", "takeovers": 0,
+              "duration": duration or (20.0 if success else 60.0), "seed": seed,
+              "final_task_state": {f"{key}_offset_xy": list(offset),
+                                   f"{key}_bottom_height": height},
+              "initial_state": {"params": RING_ENTRY},
+              "unit": {"kind": "trial", "task": task, "method": method, "seed": seed,
+                       "checkpoint": "" if method in reproduce.PRIOR_METHODS else "final"},
+              "timing": {"unit_wall_s": 1.0}}
+    if method not in reproduce.PRIOR_METHODS:
+        result["residual_bound"] = BOUND
+    if record is not None:
+        result["record"] = record
+    return result
+
+
+def _method(task, method, successes, failures, n=30, first=1000):
+    """``successes`` succeed (the first seeds), then ``failures``: (kind, offset, height)
+    for the rest, cycled."""
+    out = []
+    for i in range(n):
+        seed = first + i
+        if i < successes:
+            out.append(_trial(task, method, seed, True, duration=10.0 + i))
+        else:
+            kind, offset, height = failures[(i - successes) % len(failures)]
+            out.append(_trial(task, method, seed, False, kind, offset, height))
+    return out
+
+
+def _hand_made(tmp_path):
+    """Plug insertion in the paper's order and separated (28 > 18 > 6 > 0 of 30);
+    ring-on-peg with ForceRFT 3 > residual imitation 2 not separated, residual imitation 2
+    < force prior 14 reversed, force prior 14 > SmolVLA-SFT 2 separated. Two failed ring
+    trials of ForceRFT have records (its residual at half the bound on x, 5 N of contact
+    force), and two of residual imitation (no residual, 10 N)."""
+    from forcerft_drake.records import write_record
+
+    out = tmp_path / "rep"
+    (out / "records").mkdir(parents=True)
+    rim = ("timeout", (0.003, 0.004), 0.0401)  # 5 mm off the axis, on the peg's top
+    results = []
+    for method, k in (("forcerft", 28), ("residual-imitation", 18), ("force_prior", 6),
+                      ("smolvla_sft", 0)):
+        results += _method("plug_insertion", method, k, [rim])
+    results += _method("ring_on_peg", "forcerft", 3, [rim] * 25 + [("force", (0.0, 0.001),
+                                                                        0.03)] * 2)
+    results += _method("ring_on_peg", "residual-imitation", 2,
+                       [("timeout", (0.0036, 0.0048), 0.03)] * 26 + [("reset", (0.0, 0.0),
+                                                                           0.06)] * 2)
+    results += _method("ring_on_peg", "force_prior", 14, [rim])
+    results += _method("ring_on_peg", "smolvla_sft", 2, [rim])
+    recorded = {("forcerft", 1003): (0.025, [3.0, 4.0, 0.0]),  # 5 N
+                ("forcerft", 1004): (0.025, [3.0, 4.0, 0.0]),
+                ("residual-imitation", 1005): (0.0, [0.0, 6.0, 8.0]),  # 10 N
+                ("residual-imitation", 1006): (0.0, [0.0, 6.0, 8.0])}
+    for result in results:
+        unit = result["unit"]
+        key = (unit["method"], unit["seed"])
+        if unit["task"] == "ring_on_peg" and key in recorded:
+            dx, force = recorded[key]
+            name = f"records/ring_{unit['method']}_{unit['seed']}.mcap"
+            decisions = [{"index": i, "t_selection": 0.1 * i, "t_feedback": 0.1 * i,
+                          "mode": "human" if i < 2 else "autonomous",
+                          "residual": [dx, 0.0, 2 * dx if i == 5 else 0.0, 0.0, 0.0, 0.0],
+                          "w": [*force, 0.0, 0.0, 0.0]} for i in range(20)]
+            write_record(out / name, decisions, [], {"t": 2.0, "terminal": "timeout"})
+            result["record"] = name
+    done = {Unit(**r["unit"]).id: r for r in results}
+    for task in ("plug_insertion", "ring_on_peg"):
+        for variant in ("forcerft", "residual-imitation"):
+            done[f"online__{task}__{variant}"] = {
+                "counters": {"episodes": 40, "takeovers": 12, "sim_seconds": 1800.0,
+                             "imitation_updates": 900},
+                "final": "cycle_0001502_ep_00040", "checkpoints": [
+                    ["cycle_0001502_ep_00040", 1502]],
+                "unit": {"kind": "online", "task": task, "method": variant, "seed": -1,
+                         "checkpoint": ""}, "timing": {"unit_wall_s": 2000.0}}
+    return out, done
+
+
+def _paragraph(report, task, high, low):
+    lines = [line for line in report.splitlines()
+             if line.startswith(f"- **{task}, {high} vs {low}:**")]
+    assert len(lines) <= 1
+    return lines[0] if lines else None
+
+
+def test_the_report_says_why_exactly_where_the_order_fails(tmp_path):
+    config = ReproduceConfig(tasks=["plug_insertion", "ring_on_peg"], trials=30,
+                             curve=False, ablations=False)
+    out, done = _hand_made(tmp_path)
+    report = write_report(out, config, done).read_text()
+    assert "### Where the order does not hold, and why" in report
+    # Plug insertion holds, every pair separated: no paragraph, one line that says so.
+    for high, low in (("ForceRFT", "residual imitation"),
+                      ("residual imitation", "force-conditioned prior"),
+                      ("force-conditioned prior", "SmolVLA-SFT")):
+        assert _paragraph(report, "plug_insertion", high, low) is None
+    assert "- **plug_insertion**: every adjacent pair is in the paper's order and separated" \
+        in report
+    assert _paragraph(report, "ring_on_peg", "force-conditioned prior", "SmolVLA-SFT") is None
+
+    first = _paragraph(report, "ring_on_peg", "ForceRFT", "residual imitation")
+    lo3, hi3 = wilson(3, 30)
+    lo2, hi2 = wilson(2, 30)
+    assert (f"3/30 vs 2/30, in the paper's order but not separated (Fisher p = "
+            f"{fisher_exact(3, 30, 2, 30):.3g}; Wilson 95 % intervals {100 * lo3:.0f}–"
+            f"{100 * hi3:.0f} % and {100 * lo2:.0f}–{100 * hi2:.0f} % overlap)") in first
+    assert ("Failures: ForceRFT 25 timeouts (25 resting on the peg's top), 2 protective "
+            "stops (force); residual imitation 26 timeouts, 2 resets needed.") in first
+    # Medians of the failures: 5.0 and 6.0 mm off the axis, beyond 0.6 mm per axis.
+    assert "a median 5.0 and 6.0 mm off the fixture's axis" in first
+    assert "the residual's bound (R16) is 0.6 mm per lateral axis, so those offsets are " \
+        "beyond its reach" in first
+    assert "Median time to success: ForceRFT 11.0 s, residual imitation 10.5 s." in first
+    assert "ForceRFT's online run: 40 episodes, 12 takeovers and 1502 joint cycles" in first
+    # The records: 18 autonomous decisions each, x at half of c_res (one at the bound on z).
+    assert ("ForceRFT's residual used a median 50 % of its bound (a lateral shift of 0.30 mm)"
+            " over 36 autonomous decisions in 2 trial records, at the bound in 6 % of them"
+            ) in first
+    assert ("Residual imitation's residual used a median 0 % of its bound (a lateral shift "
+            "of 0.00 mm) over 36 autonomous decisions in 2 trial records") in first
+    assert "Median contact force over the failures' last second: 5.0 and 10.0 N." in first
+
+    second = _paragraph(report, "ring_on_peg", "residual imitation",
+                        "force-conditioned prior")
+    assert f"2/30 vs 14/30, reversed (Fisher p = {fisher_exact(2, 30, 14, 30):.3g};" in second
+    assert "Per seed they agree on 18 of 30 trials" in second
+    assert "Median contact force" not in second  # the force prior's trials have no records
+
+
+def test_a_wiping_paragraph_names_the_ink_left(tmp_path):
+    from forcerft_drake.report import why_paragraphs
+
+    def trials(method, successes, remaining):
+        return [{"success": i < successes, "protective_stop": False, "stop_cause": "none",
+                 "reset_needed": False, "duration": 90.0 if i < successes else 180.0,
+                 "final_task_state": {"cells_remaining": 0 if i < successes else remaining,
+                                      "cells_total": 40},
+                 "unit": {"kind": "trial", "task": "wiping", "method": method,
+                          "seed": 1000 + i, "checkpoint": ""}} for i in range(10)]
+
+    groups = {"forcerft": trials("forcerft", 2, 10), "residual-imitation": trials(
+        "residual-imitation", 3, 4), "force_prior": trials("force_prior", 1, 20),
+        "smolvla_sft": trials("smolvla_sft", 0, 40)}
+    lines = why_paragraphs(tmp_path, ReproduceConfig(tasks=["wiping"]), {},
+                           lambda task, method: groups[method], lambda task: None)
+    first = next(line for line in lines if "ForceRFT vs residual imitation" in line)
+    assert "2/10 vs 3/10, reversed" in first
+    assert "The failures leave a median 25 and 10 % of the board's cells inked." in first
+    assert "off the fixture's axis" not in first
+    assert "Median time to success: ForceRFT 90.0 s, residual imitation 90.0 s." in first
+
+
+def test_report_only_re_renders_the_committed_tiny_reproduction(tmp_path, capsys):
+    """docs/results/reproduce_tiny (unit files without records or bounds) still renders,
+    names the code that ran its units, and says why its order does not hold."""
+    import shutil
+    from pathlib import Path
+
+    from forcerft_drake import cli
+
+    tiny = Path(__file__).resolve().parents[1] / "docs" / "results" / "reproduce_tiny"
+    out = tmp_path / "tiny"
+    shutil.copytree(tiny, out)
+    units = sorted((out / "units").iterdir())
+    assert cli.main(["reproduce", "--out", str(out), "--report-only"]) == 0
+    assert sorted((out / "units").iterdir()) == units  # nothing ran
+    report = (out / "report.md").read_text()
+    assert "| force-conditioned prior | 0/2 [0–66 %] | 12/30 |" in report
+    assert "units run by forcerft_drake 0.1.0 (9ec14d6)" in report
+    why = _paragraph(report, "plug_insertion", "ForceRFT", "residual imitation")
+    assert "0/2 vs 0/2, tied, not separated (Fisher p = 1;" in why
+    assert "2 timeouts (2 resting on the socket's rim)" in why
+    assert "ForceRFT's trials have no records" in why
+    assert cli.main(["reproduce", "--out", str(tmp_path / "none"), "--report-only"]) == 2
+
+
+def test_a_trial_unit_writes_its_record_and_the_residual_bound(tmp_path, monkeypatch):
+    import numpy as np
+
+    from forcerft_drake import episode
+
+    seen = {}
+
+    def fake_run(scenario, seed, record_path=None, **_):
+        seen["path"] = record_path
+
+        class Result:
+            def to_dict(self):
+                return {"seed": seed, "success": False, "wall_time": 1.0,
+                        "real_time_factor": 1.0}
+
+        class Bundle:
+            class prior:
+                class stats:
+                    class action:
+                        std = np.array([0.012, 0.006, 0.02, 0.1, 0.1, 0.1, 0.01])
+
+        return Result(), Bundle()
+
+    monkeypatch.setattr(episode, "run_episode", fake_run)
+    out = tmp_path / "rep"
+    reproduce.start(out, TINY)
+    unit = Unit("trial", "plug_insertion", "force_prior", 1000)
+    stale = reproduce.record_path(out, unit)
+    stale.parent.mkdir(parents=True)
+    stale.with_name(stale.name + ".part").write_bytes(b"killed")  # an earlier attempt
+    result = reproduce.run_unit(unit, TINY, out)
+    assert seen["path"] == out / "records" / "trial__plug_insertion__force_prior__1000.mcap"
+    assert not stale.with_name(stale.name + ".part").exists()
+    assert result["record"] == "records/trial__plug_insertion__force_prior__1000.mcap"
+    # c_res = min(0.1, 1 mm / 20 mm) = 0.05: 0.6, 0.3 and 1.0 mm per translation axis.
+    assert result["residual_bound"]["c_res"] == pytest.approx(0.05)
+    assert result["residual_bound"]["translation_mm"] == pytest.approx([0.6, 0.3, 1.0])
