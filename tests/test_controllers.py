@@ -85,3 +85,33 @@ def test_wiping_expert_regulates_press_force_from_the_wrench():
                              extra={"ink": np.ones(cells)}, memory=wiping)
         depths[fz] = memory["z"]
     assert depths[2.0] < 0.01 < depths[25.0]  # presses deeper when light, backs off when hard
+
+
+def test_the_approach_turns_the_tool_gradually_and_meets_the_openings_yaw():
+    """The insertion expert turns the tool toward the opening's yaw in step with its approach
+    (tasks/insertion.py, _toward): no single jump, so the demonstrations (R7) show the turn
+    over many frames, and the yaw is the opening's (mod 90 deg) when the approach ends."""
+    from forcerft_drake.actions import wrap_angle
+    from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
+
+    task = make_task("plug_insertion")
+    seed = next(k for k in range(100) if abs(wrap_angle(
+        task.sample_initial_state(k).tcp_pose[5]
+        - task.sample_initial_state(k).params["perceived"]["fixture"][3])) > 0.3)
+    init = task.sample_initial_state(seed)
+    controller = task.make_controller("expert", init)
+    s = np.array([*init.tcp_pose, init.gripper_width])
+    turns, memory = [], {}
+    for k in range(60):  # the measured pose follows each command exactly
+        target, _ = controller.decide(0.1 * k, s, np.zeros(6), memory, None)
+        new = np.array([*pose_to_vector(target), s[6]])
+        turns.append(abs(wrap_angle(new[5] - s[5])))
+        s = new
+        if memory["phase"] != "approach":
+            break
+    assert memory["phase"] == "descend"
+    assert max(turns) < 0.5 * sum(turns)  # spread over the approach, not one jump
+    assert sum(t > 0.01 for t in turns) >= 4
+    yaw = vector_to_pose(s[:6]).rotation().ToRollPitchYaw().yaw_angle()
+    error = wrap_angle(4 * (yaw - init.params["perceived"]["fixture"][3])) / 4
+    assert abs(error) < 1e-6

@@ -12,6 +12,7 @@ perception and the same waypoints but never reads the wrench.
 from __future__ import annotations
 
 import numpy as np
+from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
 from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
@@ -19,6 +20,8 @@ from forcerft_drake.tasks.base import ScriptedController
 
 APPROACH_HEIGHT = 0.03  # m above the entry, where the descent starts
 MAX_STEP = 0.015  # m per 0.1 s decision: 15 cm/s, smooth enough to record
+# rad per decision at least, while the approach turns the tool to the opening's yaw.
+MIN_TURN_STEP = 0.05
 DESCENT_STEP = 0.002  # m per decision near contact (2 cm/s)
 CONTACT_FORCE = 4.0  # N of +z reaction that means "touching"
 SEARCH_PRESS = (2.5, 7.0)  # N band the spiral search keeps the press force in
@@ -108,13 +111,27 @@ class InsertionController(ScriptedController):
         return (vector_to_pose(s[:6]) @ self.X_tcp_obj).translation()
 
     def _toward(self, s, goal_tcp: RigidTransform, step: float) -> RigidTransform:
-        """Bounded step from the measured pose to the goal (commands stay continuous)."""
+        """Bounded step from the measured pose to the goal (commands stay continuous).
+
+        The tool turns the same fraction of its remaining angle as it moves of its remaining
+        distance (at least MIN_TURN_STEP a decision), so it meets the opening's yaw when it
+        arrives. A single jump to the final yaw would turn it within the first 0.3 s, and
+        the demonstrations a prior learns from (R7) would show the turn in only the first
+        frame or two of each episode: too few for the prior to learn it (docs/prior.md)."""
         p = s[:3]
         d = goal_tcp.translation() - p
         n = np.linalg.norm(d)
-        if n > step:
-            d *= step / n
-        return RigidTransform(goal_tcp.rotation(), p + d)
+        fraction = 1.0 if n <= step else step / n
+        d *= fraction
+        R_now = vector_to_pose(s[:6]).rotation()
+        turn = (goal_tcp.rotation() @ R_now.inverse()).ToAngleAxis()
+        angle = turn.angle()
+        if angle > 1e-9:
+            fraction = max(fraction, MIN_TURN_STEP / angle)
+        if fraction >= 1.0:
+            return RigidTransform(goal_tcp.rotation(), p + d)
+        partial = RotationMatrix(AngleAxis(fraction * angle, turn.axis()))
+        return RigidTransform(partial @ R_now, p + d)
 
     def decide(self, t, s, w, memory, context):
         phase = memory.setdefault("phase", "approach")

@@ -1,0 +1,67 @@
+"""A prior on its own demonstration frames (teacher-forced, no closed loop): how far its
+predicted targets lie from the labels (issue 10's diagnosis, docs/prior.md "Session 18").
+
+    .venv/bin/python scripts/teacher_forced.py PRIOR_DIR DEMOS_DIR [--episodes 25]
+
+- lateral: frames in the last 4 s to 1 s of each episode; the chunk's last slot, predicted
+  minus labelled, in mm (mean, median, std per axis);
+- yaw: frames 0, 30 and 60 of each episode; the yaw change over the chunk in the labels and
+  in the prediction, in degrees, and their correlation.
+The decoder starts from x_1 = 0 (noise_scale 0), so the figures do not depend on a seed.
+"""
+
+import argparse
+
+import numpy as np
+import torch
+
+from forcerft_drake.actions import from_model, wrap_angle
+from forcerft_drake.prior.demo_data import IMAGE_KEYS, DemoChunks, open_demos
+from forcerft_drake.prior.runtime import PriorPolicy
+
+
+def observation(chunks: DemoChunks, i: int) -> dict:
+    return {"tcp_state": chunks.states[i], "wrench": chunks.wrenches[i],
+            "instruction": chunks.instruction,
+            "images": {camera: chunks.images[key][i].numpy().transpose(1, 2, 0)
+                       for camera, key in zip(("camera_ext", "camera_wrist"), IMAGE_KEYS,
+                                              strict=True)}}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("prior")
+    parser.add_argument("demos")
+    parser.add_argument("--episodes", type=int, default=25)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    prior = PriorPolicy(args.prior, noise_scale=0.0)
+    chunks = DemoChunks(open_demos(args.demos))
+    lateral, yaw = [], []
+    for episode in np.unique(chunks.episode)[:args.episodes]:
+        rows = np.flatnonzero(chunks.episode == episode)
+        frames = [(i, "lateral") for i in rows[max(0, len(rows) - 120):len(rows) - 30:10]]
+        frames += [(i, "yaw") for i in rows[0:90:30]]
+        for i, kind in frames:
+            predicted = from_model(prior(observation(chunks, i)), chunks.states[i],
+                                   prior.stats.action)
+            label, _ = chunks.chunk(i)
+            if kind == "lateral":
+                lateral.append(1000 * (predicted[-1, :2] - label[-1, :2]))
+            else:
+                s = chunks.states[i, 5]
+                yaw.append(np.degrees([wrap_angle(label[-1, 5] - s),
+                                       wrap_angle(predicted[-1, 5] - s)]))
+    lateral, yaw = np.array(lateral), np.array(yaw)
+    print(f"lateral, last slot, predicted - label (mm) over {len(lateral)} frames: mean "
+          f"{lateral.mean(0).round(2)}, median {np.median(lateral, 0).round(2)}, std "
+          f"{lateral.std(0).round(2)}")
+    print(f"yaw change over the chunk (deg) over {len(yaw)} frames: labels mean |.| "
+          f"{np.abs(yaw[:, 0]).mean():.2f}, predicted mean |.| {np.abs(yaw[:, 1]).mean():.2f}, "
+          f"correlation {np.corrcoef(yaw[:, 0], yaw[:, 1])[0, 1]:.2f}")
+    for label, predicted in yaw[np.argsort(-np.abs(yaw[:, 0]))[:5]]:
+        print(f"  label {label:6.1f}  predicted {predicted:6.1f}")
+
+
+if __name__ == "__main__":
+    main()
