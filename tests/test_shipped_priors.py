@@ -15,6 +15,17 @@ CHECKPOINTS = [(task, kind) for task in sorted(TASKS) for kind in PRIOR_CONTROLL
                if (default_prior(task, kind) / "model.safetensors").is_file()]
 
 
+def station_observation(task, config) -> dict:
+    """The prior's observation of seed 1000's initial state on a real SimStation."""
+    station = SimStation(task, task.sample_initial_state(1000), config)
+    context = station.CreateDefaultContext()
+    station.set_initial_state(context)
+    return {"tcp_state": np.array(station.GetOutputPort("tcp_state").Eval(context)),
+            "wrench": np.zeros(6), "instruction": task.instruction,
+            "images": {name: np.array(station.GetOutputPort(name).Eval(context).data)
+                       for name in ("camera_ext", "camera_wrist")}}
+
+
 def test_every_task_has_both_priors():
     """The README's main command runs the plug force prior; every task ships both priors."""
     shipped = set(CHECKPOINTS)
@@ -32,14 +43,7 @@ def test_shipped_prior_loads_and_decodes(task_name, kind, tmp_path, monkeypatch)
     task = make_task(task_name)
     config = StationConfig()
     prior = load_checked_prior(task, kind, config)
-    station = SimStation(task, task.sample_initial_state(1000), config)
-    context = station.CreateDefaultContext()
-    station.set_initial_state(context)
-    observation = {
-        "tcp_state": np.array(station.GetOutputPort("tcp_state").Eval(context)),
-        "wrench": np.zeros(6), "instruction": task.instruction,
-        "images": {name: np.array(station.GetOutputPort(name).Eval(context).data)
-                   for name in ("camera_ext", "camera_wrist")}}
+    observation = station_observation(task, config)
     prior.reset(0)
     chunk = prior(observation)
     assert chunk.shape == (50, 7) and np.all(np.isfinite(chunk))
@@ -54,14 +58,7 @@ def test_noise_scale_one_is_smolvla_and_zero_is_the_deterministic_path():
 
     task = make_task("plug_insertion")
     path = default_prior("plug_insertion", "force_prior")
-    station = SimStation(task, task.sample_initial_state(1000), StationConfig())
-    context = station.CreateDefaultContext()
-    station.set_initial_state(context)
-    observation = {
-        "tcp_state": np.array(station.GetOutputPort("tcp_state").Eval(context)),
-        "wrench": np.zeros(6), "instruction": task.instruction,
-        "images": {name: np.array(station.GetOutputPort(name).Eval(context).data)
-                   for name in ("camera_ext", "camera_wrist")}}
+    observation = station_observation(task, StationConfig())
 
     def chunk(prior, seed):
         prior.reset(seed)
