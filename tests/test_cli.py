@@ -133,6 +133,7 @@ def test_run_writes_summary_replay_and_diagram(tmp_path):
     assert summary["success"] is True and summary["protective_stop"] is False
     assert 0 < summary["duration"] < 60
     assert summary["final_task_state"]["plug_bottom_height"] < 0.002
+    assert abs(summary["final_task_state"]["plug_yaw_error_deg"]) < 3  # square in square
     html = (out / "replay.html").read_text()
     assert html.startswith("<!DOCTYPE html>") or "<html" in html[:200]
     assert "<svg" in (out / "diagram.svg").read_text()

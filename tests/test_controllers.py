@@ -87,12 +87,14 @@ def test_wiping_expert_regulates_press_force_from_the_wrench():
     assert depths[2.0] < 0.01 < depths[25.0]  # presses deeper when light, backs off when hard
 
 
-def test_the_approach_turns_the_tool_gradually_and_meets_the_openings_yaw():
-    """The insertion expert turns the tool toward the opening's yaw in step with its approach
-    (tasks/insertion.py, _toward): no single jump, so the demonstrations (R7) show the turn
-    over many frames, and the yaw is the opening's (mod 90 deg) when the approach ends."""
+def test_the_plug_expert_turns_to_the_opening_over_the_socket_in_small_steps():
+    """The insertion expert keeps its yaw on the way over and turns to the opening's
+    (mod 90 deg) only while it hovers above the socket, where the wrist camera resolves the
+    opening, at most ALIGN_STEP a decision (tasks/insertion.py): the demonstrations (R7)
+    then show the turn over many frames from states in which it can be seen."""
     from forcerft_drake.actions import wrap_angle
     from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
+    from forcerft_drake.tasks.insertion import ALIGN_STEP
 
     task = make_task("plug_insertion")
     seed = next(k for k in range(100) if abs(wrap_angle(
@@ -101,17 +103,20 @@ def test_the_approach_turns_the_tool_gradually_and_meets_the_openings_yaw():
     init = task.sample_initial_state(seed)
     controller = task.make_controller("expert", init)
     s = np.array([*init.tcp_pose, init.gripper_width])
-    turns, memory = [], {}
-    for k in range(60):  # the measured pose follows each command exactly
+    turns, memory = {"approach": [], "align": []}, {}
+    for k in range(80):  # the measured pose follows each command exactly
+        phase = memory.get("phase", "approach")
         target, _ = controller.decide(0.1 * k, s, np.zeros(6), memory, None)
         new = np.array([*pose_to_vector(target), s[6]])
-        turns.append(abs(wrap_angle(new[5] - s[5])))
+        turns[phase].append(abs(wrap_angle(new[5] - s[5])))
         s = new
-        if memory["phase"] != "approach":
+        if memory["phase"] == "descend":
             break
     assert memory["phase"] == "descend"
-    assert max(turns) < 0.5 * sum(turns)  # spread over the approach, not one jump
-    assert sum(t > 0.01 for t in turns) >= 4
+    assert max(turns["approach"]) < 0.03  # only the grasp's tilt, no turn toward the socket
+    assert len(turns["align"]) >= 6 and max(turns["align"]) <= ALIGN_STEP + 1e-9
     yaw = vector_to_pose(s[:6]).rotation().ToRollPitchYaw().yaw_angle()
     error = wrap_angle(4 * (yaw - init.params["perceived"]["fixture"][3])) / 4
-    assert abs(error) < 1e-6
+    assert abs(error) < np.deg2rad(0.5)
+    hover = controller.obj_from_tcp(s)
+    assert np.linalg.norm(hover[:2] - controller.goal_xy) < 0.002  # turned over the opening

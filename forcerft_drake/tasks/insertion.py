@@ -20,8 +20,15 @@ from forcerft_drake.tasks.base import ScriptedController
 
 APPROACH_HEIGHT = 0.03  # m above the entry, where the descent starts
 MAX_STEP = 0.015  # m per 0.1 s decision: 15 cm/s, smooth enough to record
-# rad per decision at least, while the approach turns the tool to the opening's yaw.
+# rad per decision at least, while the approach turns the tool (ring: by the grasp's tilt).
 MIN_TURN_STEP = 0.05
+# The plug turns to the opening's yaw only once it hovers over the socket, where the wrist
+# camera resolves the opening (1.6 mm a pixel); from the start pose the 21 mm hole spans
+# 3-4 pixels and its yaw cannot be seen. At most ALIGN_STEP a decision, so a demonstration
+# shows the turn over several frames, and until the measured yaw is within ALIGNED.
+ALIGN_STEP = 0.05  # rad per decision
+ALIGNED = np.deg2rad(0.5)
+ALIGN_TIMEOUT = 3.0  # s: the station's rotational lag never holds the descent back longer
 DESCENT_STEP = 0.002  # m per decision near contact (2 cm/s)
 CONTACT_FORCE = 4.0  # N of +z reaction that means "touching"
 SEARCH_PRESS = (2.5, 7.0)  # N band the spiral search keeps the press force in
@@ -93,6 +100,7 @@ class InsertionController(ScriptedController):
         self.entry_z = fixture[2]
         self.goal_z = init.params["goal_depth_z"] + fixture[2] - init.params["entry_z"]
         self.yaw = self._closest_yaw(fixture[3], init.tcp_pose[5], symmetry)
+        self.approach_yaw = init.tcp_pose[5]  # held until the opening is in view
         self.release_width = release_width
         self.settle_time = settle_time
 
@@ -104,8 +112,8 @@ class InsertionController(ScriptedController):
         k = np.round((current_yaw - fixture_yaw) / step)
         return fixture_yaw + k * step
 
-    def tcp_for(self, obj_xyz) -> RigidTransform:
-        return down_pose(obj_xyz, self.yaw) @ self.X_tcp_obj.inverse()
+    def tcp_for(self, obj_xyz, yaw: float | None = None) -> RigidTransform:
+        return down_pose(obj_xyz, self.yaw if yaw is None else yaw) @ self.X_tcp_obj.inverse()
 
     def obj_from_tcp(self, s) -> np.ndarray:
         return (vector_to_pose(s[:6]) @ self.X_tcp_obj).translation()
@@ -114,10 +122,8 @@ class InsertionController(ScriptedController):
         """Bounded step from the measured pose to the goal (commands stay continuous).
 
         The tool turns the same fraction of its remaining angle as it moves of its remaining
-        distance (at least MIN_TURN_STEP a decision), so it meets the opening's yaw when it
-        arrives. A single jump to the final yaw would turn it within the first 0.3 s, and
-        the demonstrations a prior learns from (R7) would show the turn in only the first
-        frame or two of each episode: too few for the prior to learn it (docs/prior.md)."""
+        distance (at least MIN_TURN_STEP a decision), so it meets the goal's rotation when it
+        arrives rather than in one jump."""
         p = s[:3]
         d = goal_tcp.translation() - p
         n = np.linalg.norm(d)
@@ -138,12 +144,24 @@ class InsertionController(ScriptedController):
         obj = self.obj_from_tcp(s)
         fz = w[2]
         closed = self.init.gripper_command
+        hover = np.array([*self.goal_xy, self.entry_z + APPROACH_HEIGHT])
         if phase == "approach":
-            goal = np.array([*self.goal_xy, self.entry_z + APPROACH_HEIGHT])
-            target = self._toward(s, self.tcp_for(goal), MAX_STEP)
-            if np.linalg.norm(obj - goal) < 0.002:
-                memory.update(phase="descend", z_cmd=float(goal[2]), t_phase=t)
+            target = self._toward(s, self.tcp_for(hover, self.approach_yaw), MAX_STEP)
+            if np.linalg.norm(obj - hover) < 0.002:
+                # A ring (symmetry 0) keeps its yaw, so it descends at once, as before.
+                aligned = self.yaw == self.approach_yaw
+                memory.update(phase="descend" if aligned else "align", z_cmd=float(hover[2]),
+                              t_phase=t)
             return target, closed
+        if phase == "align":
+            goal = self.tcp_for(hover)
+            R_now = vector_to_pose(s[:6]).rotation()
+            turn = (goal.rotation() @ R_now.inverse()).ToAngleAxis()
+            if turn.angle() < ALIGNED or t - memory["t_phase"] > ALIGN_TIMEOUT:
+                memory.update(phase="descend", t_phase=t)
+                return goal, closed
+            step = RotationMatrix(AngleAxis(min(ALIGN_STEP, turn.angle()), turn.axis()))
+            return RigidTransform(step @ R_now, goal.translation()), closed
         if phase == "descend":
             z_cmd = memory["z_cmd"] - DESCENT_STEP
             floor = self.goal_z - 0.004

@@ -78,9 +78,14 @@ class PlugInsertion(Task):
     def task_state(self, station, context) -> dict:
         X_rel = pose_in_fixture(station, context, "plug", "socket")  # hole bottom at origin
         bottom = X_rel @ np.array([0, 0, PLUG[2] / 2])
+        # The square plug enters only within ~3 deg of the opening's yaw (modulo its
+        # 4-fold symmetry): kept in results so a failure's cause can be read off.
+        yaw = RollPitchYaw(X_rel.rotation()).yaw_angle()
+        yaw_error = (yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4
         return {"plug_bottom_height": float(bottom[2]),
                 "plug_offset_xy": [float(X_rel.translation()[0]),
                                    float(X_rel.translation()[1])],
+                "plug_yaw_error_deg": float(np.rad2deg(yaw_error)),
                 "gripper_width": measured_width(station, context)}
 
     def is_success(self, state: dict) -> bool:
