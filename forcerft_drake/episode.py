@@ -454,6 +454,36 @@ def advance_until_done(simulator, task: Task, station, init: InitialState, on_ch
     return False, False, False, False
 
 
+def run_paced(scenario, task: Task, inject=None, at: float = 0.0):
+    """A paced episode of ``scenario`` from initial state 0, unrecorded, in which
+    ``inject(station)`` runs once, at the first outcome check at or after ``at`` s: the
+    loopback cell's fault trials (issue 12), shared by its tests and benchmark so that both
+    measure the same run. Returns the (closed) station, its last command status, the stop
+    time and ``{"t", "wall"}`` of the injection (empty when none ran)."""
+    bundle = build_episode(scenario, 0, task=task)
+    station = bundle.station
+    simulator = Simulator(bundle.diagram)
+    context = simulator.get_mutable_context()
+    injected = {}
+    try:
+        station.set_initial_state(context)
+        simulator.set_target_realtime_rate(1.0)
+        simulator.Initialize()
+
+        def on_check(t, speed):
+            if inject is not None and not injected and t >= at - 1e-9:
+                injected.update(t=t, wall=time.perf_counter())
+                inject(station)
+            return False
+
+        advance_until_done(simulator, task, station, bundle.init, on_check)
+        status = station.GetOutputPort("command_status").Eval(
+            station.GetMyContextFromRoot(context))
+        return station, status, context.get_time(), injected
+    finally:
+        station.close()
+
+
 def run_episode(scenario, seed: int, *, task: Task | None = None, meshcat=None,
                 progress=None, add_systems=None, record_path=None,
                 actor: Actor | None = None, operator_device=None

@@ -131,9 +131,7 @@ FAULT_NAMES = ("ft_pause", "ft_reorder", "ft_status", "ft_saturated", "robot_ref
 
 
 def one_fault(name: str) -> dict:
-    from pydrake.systems.analysis import Simulator
-
-    from forcerft_drake.episode import advance_until_done, build_episode
+    from forcerft_drake.episode import run_paced
     from forcerft_drake.hardware import loopback_link as L
     from forcerft_drake.scenario import load_scenario
     from forcerft_drake.stations.impedance import STATUS_STOP_CAUSE, StopCause
@@ -163,31 +161,15 @@ def one_fault(name: str) -> dict:
     scenario = load_scenario(LOOPBACK, overrides)
     task = make_task("plug_insertion")
     task.time_limit = 2.5 if name == "camera_stale" else 1.5
-    bundle = build_episode(scenario, 0, task=task)
-    station = bundle.station
-    simulator = Simulator(bundle.diagram)
-    context = simulator.get_mutable_context()
-    injected = {}
-    try:
-        station.set_initial_state(context)
-        simulator.set_target_realtime_rate(1.0)
-        simulator.Initialize()
 
-        def on_check(t, speed):
-            if not injected and t >= 0.5 - 1e-9:
-                injected.update(t=t, wall=time.perf_counter())
-                if name == "operator_device":
-                    lost["now"] = True
-                else:
-                    station.inject(*injections[name])
-            return False
+    def inject(station):
+        if name == "operator_device":
+            lost["now"] = True
+        else:
+            station.inject(*injections[name])
 
-        advance_until_done(simulator, task, station, bundle.init, on_check)
-        status = station.GetOutputPort("command_status").Eval(
-            station.GetMyContextFromRoot(context))
-        latched = [f for f in station.faults if f["latched"]]
-    finally:
-        station.close()
+    station, status, _, injected = run_paced(scenario, task, inject, at=0.5)
+    latched = [f for f in station.faults if f["latched"]]
     cause = StopCause.NAMES[int(status[STATUS_STOP_CAUSE])]
     if latched and not injected:  # a stop before anything was injected: a false alarm
         return {"detected": False, "spurious": True, "cause": cause,

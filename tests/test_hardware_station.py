@@ -10,10 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import Simulator
 
 from forcerft_drake.cli import main
-from forcerft_drake.episode import advance_until_done, build_episode, run_episode
+from forcerft_drake.episode import build_episode, run_episode, run_paced
 from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.hardware import fake_franky
 from forcerft_drake.hardware import loopback_link as L
@@ -184,30 +183,7 @@ def run_until(scenario_overrides=None, inject=None, at=0.5, until=1.6, operator=
     scenario = load_scenario(LOOPBACK, overrides)
     task = make_task("plug_insertion")
     task.time_limit = until
-    bundle = build_episode(scenario, 0, task=task)
-    station = bundle.station
-    simulator = Simulator(bundle.diagram)
-    context = simulator.get_mutable_context()
-    injected = {}
-    try:
-        station.set_initial_state(context)
-        simulator.set_target_realtime_rate(1.0)
-        simulator.Initialize()
-
-        def on_check(t, speed):
-            if inject is not None and not injected and t >= at - 1e-9:
-                injected["wall"] = time.perf_counter()
-                injected["t"] = t
-                inject(station)
-            return False
-
-        _, stopped, _, _ = advance_until_done(simulator, task, station, bundle.init,
-                                              on_check)
-        status = station.GetOutputPort("command_status").Eval(
-            station.GetMyContextFromRoot(context))
-        return station, status, context.get_time(), injected
-    finally:
-        station.close()
+    return run_paced(scenario, task, inject, at)
 
 
 def test_loopback_station_keeps_the_port_contract_and_runs_the_expert():

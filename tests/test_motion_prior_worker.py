@@ -10,15 +10,10 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
-from pydrake.trajectories import PiecewisePolynomial
+from test_scheduler_systems import wire
 
-from forcerft_drake.actions import ActionNormalizer
 from forcerft_drake.systems.chunk_schedule import HORIZON
-from forcerft_drake.systems.chunk_scheduler import ChunkScheduler
-from forcerft_drake.systems.motion_prior import MotionPrior
 
-STATE = np.array([0.5, 0.0, 0.2, np.pi - 0.1, 0.0, 0.3, 0.04])
 INFERENCE = 0.12  # s: longer than a decision period, as the force prior is on a busy CPU
 
 
@@ -53,25 +48,8 @@ class Ticks(LeafSystem):
 
 def build(policy, latency=None, takeover_times=None):
     builder = DiagramBuilder()
-    prior = builder.AddSystem(MotionPrior(policy, latency=latency))
-    scheduler = builder.AddSystem(ChunkScheduler(ActionNormalizer.identity()))
+    prior, scheduler = wire(builder, policy, latency, np.zeros(6), 1.0, takeover_times)
     ticks = builder.AddSystem(Ticks())
-    state = builder.AddSystem(ConstantVectorSource(STATE))
-    wrench = builder.AddSystem(ConstantVectorSource(np.zeros(6)))
-    if takeover_times is None:
-        zero = builder.AddSystem(ConstantVectorSource([0.0]))
-    else:
-        start, end = takeover_times
-        zero = builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(
-            [0.0, start, end, end + 100], np.array([[0.0, 1.0, 0.0, 0.0]]))))
-    one = builder.AddSystem(ConstantVectorSource([1.0]))
-    builder.Connect(scheduler.GetOutputPort("request"), prior.GetInputPort("request"))
-    builder.Connect(prior.GetOutputPort("chunk"), scheduler.GetInputPort("chunk"))
-    for system in (prior, scheduler):
-        builder.Connect(state.get_output_port(), system.GetInputPort("tcp_state"))
-    builder.Connect(wrench.get_output_port(), prior.GetInputPort("wrench"))
-    builder.Connect(zero.get_output_port(), scheduler.GetInputPort("takeover"))
-    builder.Connect(one.get_output_port(), scheduler.GetInputPort("dispatch_accepted"))
     simulator = Simulator(builder.Build())
     simulator.set_target_realtime_rate(1.0)  # paced, as the hardware station runs
     simulator.Initialize()

@@ -25,13 +25,14 @@ def fake_policy(observations):
     return policy
 
 
-def build(takeover_times=None, accepted=1.0, latency=0.05):
-    builder = DiagramBuilder()
-    observations = []
-    prior = builder.AddSystem(MotionPrior(fake_policy(observations), latency=latency))
+def wire(builder, policy, latency, wrench, accepted, takeover_times=None):
+    """MotionPrior and ChunkScheduler on constant TCP state, wrench and dispatch acceptance,
+    with the takeover on from ``takeover_times[0]`` to ``[1]`` s; returns (prior, scheduler).
+    tests/test_motion_prior_worker wires its paced diagram with it too."""
+    prior = builder.AddSystem(MotionPrior(policy, latency=latency))
     scheduler = builder.AddSystem(ChunkScheduler(ActionNormalizer.identity()))
     state = builder.AddSystem(ConstantVectorSource(STATE))
-    wrench = builder.AddSystem(ConstantVectorSource(np.array([0, 0, 2.0, 0, 0, 0])))
+    wrench = builder.AddSystem(ConstantVectorSource(wrench))
     ok = builder.AddSystem(ConstantVectorSource([accepted]))
     if takeover_times is None:
         takeover = builder.AddSystem(ConstantVectorSource([0.0]))
@@ -48,6 +49,14 @@ def build(takeover_times=None, accepted=1.0, latency=0.05):
     builder.Connect(wrench.get_output_port(), prior.GetInputPort("wrench"))
     builder.Connect(takeover.get_output_port(), scheduler.GetInputPort("takeover"))
     builder.Connect(ok.get_output_port(), scheduler.GetInputPort("dispatch_accepted"))
+    return prior, scheduler
+
+
+def build(takeover_times=None, accepted=1.0, latency=0.05):
+    builder = DiagramBuilder()
+    observations = []
+    _, scheduler = wire(builder, fake_policy(observations), latency,
+                        np.array([0, 0, 2.0, 0, 0, 0]), accepted, takeover_times)
     simulator = Simulator(builder.Build())
     simulator.Initialize()
     return simulator, scheduler, observations

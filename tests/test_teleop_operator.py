@@ -17,7 +17,7 @@ STATE = np.array([0.5, 0.0, 0.2, np.pi, 0.0, 0.0, 0.02])
 IDLE = ([0.0] * 6, [0, 0])
 
 
-def _run(reports, t):
+def _operator(reports, t):
     builder = DiagramBuilder()
     operator = builder.AddSystem(TeleopOperator(STATE, RecordedReports(reports)))
     builder.Connect(builder.AddSystem(ConstantVectorSource(STATE)).get_output_port(),
@@ -26,7 +26,11 @@ def _run(reports, t):
                     operator.GetInputPort("wrench"))
     simulator = Simulator(builder.Build())
     simulator.AdvanceTo(t)
-    context = operator.GetMyContextFromRoot(simulator.get_context())
+    return operator, operator.GetMyContextFromRoot(simulator.get_context())
+
+
+def _run(reports, t):
+    operator, context = _operator(reports, t)
     return (operator.GetOutputPort("takeover").Eval(context)[0],
             np.array(operator.GetOutputPort("target").Eval(context)),
             np.array(operator.GetOutputPort("decision").Eval(context)))
@@ -76,18 +80,6 @@ def test_keyboard_fallback_reports():
 
 
 # -- R20's annotation and the prompts between real episodes (issue 12) ----------------------
-def _operator(reports, t):
-    builder = DiagramBuilder()
-    operator = builder.AddSystem(TeleopOperator(STATE, RecordedReports(reports)))
-    builder.Connect(builder.AddSystem(ConstantVectorSource(STATE)).get_output_port(),
-                    operator.GetInputPort("tcp_state"))
-    builder.Connect(builder.AddSystem(ConstantVectorSource(np.zeros(6))).get_output_port(),
-                    operator.GetInputPort("wrench"))
-    simulator = Simulator(builder.Build())
-    simulator.AdvanceTo(t)
-    return operator, operator.GetMyContextFromRoot(simulator.get_context())
-
-
 def test_annotation_buttons_give_the_operators_verdict_latest_wins():
     """R20: buttons 2 and 3 (keys y and n) annotate success and failure, in control or
     not, without taking over; a later press corrects an earlier one."""
