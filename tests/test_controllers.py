@@ -89,9 +89,9 @@ def test_wiping_expert_regulates_press_force_from_the_wrench():
 
 def test_the_plug_expert_turns_to_the_opening_over_the_socket_in_small_steps():
     """The insertion expert keeps its yaw on the way over and turns to the opening's
-    (mod 90 deg) only while it hovers above the socket, where the wrist camera resolves the
-    opening, at most ALIGN_STEP a decision (tasks/insertion.py): the demonstrations (R7)
-    then show the turn over many frames from states in which it can be seen."""
+    (mod 90 deg) only while it hovers above the socket, where the wrist camera sees the
+    socket largest, at most ALIGN_STEP a decision (tasks/insertion.py): the demonstrations
+    (R7) then show the turn over many frames, from the states where it is best seen."""
     from forcerft_drake.actions import wrap_angle
     from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
     from forcerft_drake.tasks.insertion import ALIGN_STEP
