@@ -22,12 +22,12 @@ APPROACH_HEIGHT = 0.03  # m above the entry, where the descent starts
 MAX_STEP = 0.015  # m per 0.1 s decision: 15 cm/s, smooth enough to record
 # rad per decision at least, while the approach turns the tool (ring: by the grasp's tilt).
 MIN_TURN_STEP = 0.05
-# The plug turns to the opening's yaw only once it hovers over the socket: there the socket
-# fills about 2.5x more of the wrist image than from the start pose (a 3 deg error moves its
-# corners by about a pixel, not half of one), so the demonstrated turn (R7) starts from the
-# states where the prior can best see how far to turn. At most ALIGN_STEP a decision, so a
-# demonstration shows the turn over several frames, and until the measured yaw is within
-# ALIGNED.
+# The plug turns to the opening's yaw only once it hovers over the socket, with nothing
+# else moving: there the socket is centred and about 1.4x wider in the wrist image than from
+# the start pose (40 against 28 pixels, seed 1009), so the demonstrated turn (R7) is a
+# phase of its own, seen from where the misalignment shows best, rather than a small part
+# of every approach step. At most ALIGN_STEP a decision, so a demonstration shows the turn
+# over several frames, and until the measured yaw is within ALIGNED.
 ALIGN_STEP = 0.05  # rad per decision
 ALIGNED = np.deg2rad(0.5)
 ALIGN_TIMEOUT = 3.0  # s: the station's rotational lag never holds the descent back longer
