@@ -55,6 +55,9 @@ HUMAN_OPERATORS = ("spacemouse", "keyboard")
 STATION_KINDS = ("sim", "hardware")
 VARIANTS = ("forcerft", "residual-imitation", "no-dw", "no-wrist")  # = rl.checkpoints'
 DIAGRAMS = Path(__file__).resolve().parents[1] / "diagrams"
+# The move to the start pose (R29) runs unattended while the object is in the hand: a
+# fifth of franky's limits (up to 0.6 m/s) is as fast as it may go.
+MAX_START_SPEED_FACTOR = 0.2
 
 
 @dataclass
@@ -350,8 +353,12 @@ def _validate_hardware(station) -> None:
                 "ft_timeout",
                 "ft_force_range", "ft_torque_range", "tool_mass", "gripper_timeout",
                 "gripper_poll_period", "camera_max_age", "camera_stale_stop",
-                "loopback_camera_fps", "loopback_start_timeout"):
+                "loopback_camera_fps", "loopback_start_timeout", "start_tolerance",
+                "start_angle_tolerance"):
         _positive(f"station.hardware.{key}", getattr(hw, key))
+    if not 0 < hw.start_speed_factor <= MAX_START_SPEED_FACTOR:
+        raise ForceRFTError(f"station.hardware.start_speed_factor: must be in (0, "
+                            f"{MAX_START_SPEED_FACTOR:g}], got {hw.start_speed_factor:g}")
     if not 1 <= hw.ft_port <= 65535:
         raise ForceRFTError(f"station.hardware.ft_port: must be 1..65535, got {hw.ft_port}")
     if not 1 <= hw.ft_speed_ms <= 255:
@@ -362,7 +369,8 @@ def _validate_hardware(station) -> None:
     for key in ("gripper_speed", "gripper_force"):
         if not 0 <= getattr(hw, key) <= 255:
             raise ForceRFTError(f"station.hardware.{key}: must be a byte, 0..255")
-    for key, size in (("ee_to_tcp", 6), ("sensor_in_tcp", 6), ("tool_com", 3)):
+    for key, size in (("ee_to_tcp", 6), ("sensor_in_tcp", 6), ("tool_com", 3),
+                      ("loopback_start_offset", 6)):
         if len(getattr(hw, key)) != size:
             raise ForceRFTError(f"station.hardware.{key}: must be {size} numbers")
     if not station.loopback:

@@ -42,6 +42,9 @@ def test_scenario_selects_the_hardware_station_and_names_bad_keys(tmp_path):
     path.write_text("task: plug_insertion\nstation: {kind: hardware}\n")
     with pytest.raises(ForceRFTError, match="camera_ext_serial"):
         load_scenario(path)
+    with pytest.raises(ForceRFTError, match=r"station\.hardware\.start_speed_factor: must "
+                       r"be in \(0, 0\.2\]"):
+        load_scenario(LOOPBACK, {"station.hardware.start_speed_factor": 0.5})
 
 
 def test_the_defaults_describe_the_simulated_cell():
@@ -154,6 +157,57 @@ def test_fr3_driver_over_the_franky_stand_in():
         fake_franky.unregister_plant("test-robot")
     with pytest.raises(ForceRFTError, match="FR3 at nowhere: libfranka"):
         FrankaArm("nowhere", franky=fake_franky).connect()
+
+
+def test_fr3_driver_moves_to_a_pose_before_the_tracking_starts():
+    """R29's start pose through franky's point-to-point CartesianMotion: reached, no faster
+    than the speed factor allows, only before the impedance motion; a reflex during it is
+    reported as the tracking's are, and the robot then needs the next episode's recovery."""
+    import threading
+
+    plant = fake_franky.KinematicPlant(speed=1.0)
+    fake_franky.register_plant("test-robot", plant)
+    try:
+        arm = FrankaArm("test-robot", franky=fake_franky)
+        arm.open()
+        target = np.eye(4)
+        target[:3, 3] = [0.03, -0.02, 0.04]
+        began = time.perf_counter()
+        assert arm.move_to(target, 0.05) is None
+        # The quintic blend's peak speed is 1.875 d / T: within 0.05 of franky's 1.7 m/s.
+        assert time.perf_counter() - began >= 1.875 * 0.0539 / (0.05 * 1.7)
+        np.testing.assert_allclose(arm.tcp_pose(), target, atol=2e-4)
+        arm.start_tracking()
+        with pytest.raises(RuntimeError, match="before the impedance tracking"):
+            arm.move_to(np.eye(4), 0.05)
+        arm.close()
+
+        arm = FrankaArm("test-robot", franky=fake_franky)
+        arm.open()
+        threading.Timer(0.3, lambda: setattr(plant, "reflex", "cartesian_reflex")).start()
+        kind, message = arm.move_to(np.eye(4), 0.05)
+        assert kind == REFLEX and "cartesian_reflex" in message
+        assert np.linalg.norm(arm.tcp_pose()[:3, 3]) > 0.01  # it stopped on the way
+        with pytest.raises(ForceRFTError, match="robot has errors"):
+            arm.start_tracking()
+    finally:
+        fake_franky.unregister_plant("test-robot")
+
+
+def test_a_start_pose_miss_is_one_line_with_the_distances():
+    from forcerft_drake.stations.hardware_station import start_pose_miss
+
+    X = np.eye(4)
+    X[:3, 3] = [0.0, 0.0015, 0.0]
+    assert start_pose_miss(X, np.eye(4), 0.002, np.radians(1)) is None
+    X[:3, 3] = [0.0, 0.003, 0.0]
+    miss = start_pose_miss(X, np.eye(4), 0.002, np.radians(1))
+    assert miss.count("\n") == 0 and "3.0 mm" in miss and "tolerance 2 mm" in miss
+    from pydrake.math import RollPitchYaw
+
+    X = np.eye(4)
+    X[:3, :3] = RollPitchYaw(0, 0, np.radians(1.5)).ToRotationMatrix().matrix()
+    assert "1.50 deg" in start_pose_miss(X, np.eye(4), 0.002, np.radians(1))
 
 
 def test_a_real_cell_with_an_absent_robot_fails_before_writing(tmp_path, capsys):
@@ -384,20 +438,32 @@ def test_a_real_cells_outcome_is_the_operators_annotation():
 
 
 def test_a_real_cell_waits_for_the_scene_reset_before_it_connects(monkeypatch):
+    from pydrake.math import RigidTransform
+
     from forcerft_drake.stations.hardware_station import HardwareStation
+    from forcerft_drake.stations.kinematics import pose_to_vector
 
     scenario = load_scenario(LOOPBACK)
     task = make_task("plug_insertion")
-    events = []
+    init = task.sample_initial_state(0)
+    events, starts = [], []
     operator = Verdicts()
     for loopback, expected in ((False, ["reset", "connect"]), (True, ["connect"])):
-        station = HardwareStation(task, task.sample_initial_state(0), scenario.station,
-                                  scenario.station.hardware, loopback=loopback)
+        station = HardwareStation(task, init, scenario.station, scenario.station.hardware,
+                                  loopback=loopback)
         station.attach_operator(operator)
-        monkeypatch.setattr(station, "connect", lambda: events.append("connect"))
+
+        def connect(start=None):
+            events.append("connect")
+            starts.append(start)
+
+        monkeypatch.setattr(station, "connect", connect)
         operator.prompts, events[:] = events, []  # one list, in call order
         station.set_initial_state(None)
         assert events == expected
+        # ... and then moves to the seed's start pose, the simulation's (R29)
+        np.testing.assert_allclose(pose_to_vector(RigidTransform(starts[-1])), init.tcp_pose,
+                                   atol=1e-12)
 
 
 def test_a_failure_annotation_ends_the_loopback_episode_for_a_reset(monkeypatch, tmp_path):
@@ -419,3 +485,83 @@ def test_a_failure_annotation_ends_the_loopback_episode_for_a_reset(monkeypatch,
     assert result.duration < 2.0
     record = read_episode(tmp_path / "e.mcap")
     assert record.outcome["terminal"] == "reset" and record.outcome["operator_success"] is False
+
+
+# -- R29's start pose on the loopback (issue 12) --------------------------------------------
+START_OFFSET = [0.03, -0.02, 0.03, 0.0, 0.0, 0.1]  # m, rad: the reset left the robot here
+# Only the fault under test may latch: a gripper Modbus round trip on this loaded machine
+# can take 0.5 s (docs/hardware.md), so these widen its timeout as the prior's tests do.
+START_OVERRIDES = {"station.hardware.loopback_start_offset": START_OFFSET,
+                   "station.hardware.gripper_timeout": 2.0}
+
+
+def follow_the_cell(monkeypatch, inject=None, after=0.005):
+    """The loopback robot's TCP poses from the cell's start, read off the link as franky's
+    state would be; ``inject(station)`` once, when the TCP has moved ``after`` m."""
+    import threading
+
+    from forcerft_drake.stations.hardware_station import HardwareStation
+
+    poses, pending = [], [inject]
+    start_cell = HardwareStation._start_cell
+
+    def starting(station):
+        started = start_cell(station)
+
+        def follow():
+            while station._processes:
+                X = station._link.read_robot()[L.R_POSE].reshape(4, 4)
+                poses.append(X)
+                moved = np.linalg.norm(X[:3, 3] - poses[0][:3, 3])
+                if pending[0] is not None and moved > after:
+                    pending.pop()(station)
+                    pending.append(None)
+                time.sleep(0.002)
+
+        threading.Thread(target=follow, name="test-follow-cell", daemon=True).start()
+        return started
+
+    monkeypatch.setattr(HardwareStation, "_start_cell", starting)
+    return poses
+
+
+def test_the_robot_starts_each_trial_from_the_sampled_start_pose(monkeypatch):
+    """R29's same initialization protocol on the cell: the loopback robot starts a few cm
+    and 6 deg from the seed's sampled TCP pose (as a reset leaves it), and is at that
+    pose, within 2 mm / 1 deg, at the first decision; the station reports where it ended."""
+    from forcerft_drake.stations.hardware_station import HardwareStation, pose_error
+    from forcerft_drake.stations.kinematics import vector_to_pose
+
+    first = []
+    read_tcp = HardwareStation.read_tcp
+    monkeypatch.setattr(HardwareStation, "read_tcp", lambda self: first.append(
+        read_tcp(self)) or first[-1])  # the first read is the first decision's state
+    poses = follow_the_cell(monkeypatch)
+    station, status, t, _ = run_until(START_OVERRIDES, until=0.5)
+    assert status[STATUS_PROTECTIVE_STOP] == 0, station.faults
+    X_start = vector_to_pose(make_task("plug_insertion").sample_initial_state(0).tcp_pose
+                             ).GetAsMatrix4()
+    distance, angle = pose_error(poses[0], X_start)
+    assert distance > 0.04 and angle > np.radians(5)  # where the cell started
+    distance, angle = pose_error(first[0], X_start)
+    assert distance <= 0.002 and angle <= np.radians(1)
+    report = station.start_pose
+    assert report["error_mm"] <= 2.0 and report["error_deg"] <= 1.0
+    assert report["wall"] < station.ticks[0][1]  # before the first decision
+    assert station.timing()["start_pose"]["reached"] == report["reached"]
+
+
+def test_a_reflex_during_the_move_to_the_start_pose_is_a_protective_stop(monkeypatch):
+    """A franky reflex while the robot moves to R29's start pose: the trial fails with a
+    protective stop and its cause (robot_reflex) at the first tick, before any decision,
+    instead of starting where the robot braked."""
+    from forcerft_drake.stations.impedance import StopCause
+
+    follow_the_cell(monkeypatch, inject=lambda s: s.inject(L.F_ROBOT_REFLEX, 1))
+    station, status, t, _ = run_until(START_OVERRIDES, until=1.0)
+    assert status[STATUS_PROTECTIVE_STOP] == 1
+    assert StopCause.NAMES[int(status[STATUS_STOP_CAUSE])] == "robot_reflex"
+    latched = [f for f in station.faults if f["latched"]][0]
+    assert latched["t"] == 0.0 and latched["detail"].startswith("moving to the start pose")
+    assert "injected_reflex" in station.stop_detail()
+    assert station.start_pose["error_mm"] > 2.0  # it braked on the way

@@ -26,6 +26,7 @@ station:
     robot_host: 172.16.0.2    # ignored in loopback (the franky stand-in)
     collision_force: 80.0     # N, franky set_collision_behavior
     collision_torque: 30.0    # N m
+    start_speed_factor: 0.05  # franky's dynamics factor, move to the start pose (R29)
     ft_host: 192.168.1.1      # ignored in loopback (a FakeHexE on 127.0.0.1)
     ft_port: 49152
     ft_speed_ms: 1            # 1 kHz

@@ -17,7 +17,12 @@ translational_error_clip=..., rotational_error_clip=...).set_reference``, ``Robo
 fci_hostname)`` with ``set_collision_behavior``, ``move(motion, asynchronous=True)``,
 ``poll_motion``, ``join_motion``, ``stop``, ``recover_from_errors``, ``has_errors``,
 ``is_in_control``, ``current_pose``, ``current_joint_positions``; ``ControlException``
-(reflexes) and ``NetworkException`` (a lost connection).
+(reflexes) and ``NetworkException`` (a lost connection). The start pose's point-to-point
+motion: ``CartesianMotion(target, ReferenceType.Absolute, relative_dynamics_factor=...)``
+moved synchronously (franky's ``python/bind_motion_cartesian_pos.cpp``); its trajectory is
+interpolated here and fed to the plant as references, within franky's Cartesian limits
+scaled by the motion's and the robot's factors, and it ends where franky's position
+controller would: at the target.
 
 A plant is registered under a host name (``register_plant``); ``Robot`` of an unknown name
 fails as libfranka does when nothing answers. A plant provides ``state()`` -> (alive
@@ -29,6 +34,7 @@ counter, end-effector pose as 4x4, q (7), reflex message or ""), ``send_referenc
 
 from __future__ import annotations
 
+import enum
 import threading
 import time
 
@@ -52,6 +58,18 @@ def _quat_to_matrix(q) -> np.ndarray:
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def _slerp(q0, q1, s: float) -> np.ndarray:
+    q0, q1 = np.asarray(q0, dtype=float), np.asarray(q1, dtype=float)
+    dot = float(np.dot(q0, q1))
+    if dot < 0:  # the short way round
+        q1, dot = -q1, -dot
+    if dot > 0.9995:
+        q = q0 + s * (q1 - q0)
+        return q / np.linalg.norm(q)
+    angle = np.arccos(dot)
+    return (np.sin((1 - s) * angle) * q0 + np.sin(s * angle) * q1) / np.sin(angle)
 
 
 def _matrix_to_quat(R) -> np.ndarray:
@@ -148,6 +166,63 @@ class CartesianImpedanceTrackingMotion:
         return self._reference
 
 
+class ReferenceType(enum.Enum):
+    Relative = 0
+    Absolute = 1
+
+
+# franky's Cartesian limits (src/robot.cpp, the values of a libfranka >= 0.10 build, as
+# the FR3 needs): m/s, m/s^2, rad/s, rad/s^2; a relative dynamics factor scales them.
+TRANSLATION_VELOCITY, TRANSLATION_ACCELERATION = 1.7, 13.0
+ROTATION_VELOCITY, ROTATION_ACCELERATION = 2.5, 25.0
+# A position-controlled FR3 ends its trajectory at the target; the cell's impedance-
+# controlled plant lags it, so the motion ends once the plant has come to rest (moved less
+# than REST_TRANSLATION / REST_ROTATION in REST_WINDOW), or after SETTLE_TIME (a robot
+# that cannot get there: the station judges the miss).
+REST_TRANSLATION, REST_ROTATION, REST_WINDOW, SETTLE_TIME = 1e-5, 5e-5, 0.04, 2.0
+MOTION_STEP = 0.004  # s between the interpolated references (the loopback cell's chunk)
+
+
+def _distance(X0: np.ndarray, X1: np.ndarray) -> tuple[float, float]:
+    """(m, rad) between two poses."""
+    cos = np.clip((np.trace(X0[:3, :3].T @ X1[:3, :3]) - 1) / 2, -1.0, 1.0)
+    return float(np.linalg.norm(X1[:3, 3] - X0[:3, 3])), float(np.arccos(cos))
+
+
+def _factor(value) -> float:
+    return float(getattr(value, "velocity", value))  # RelativeDynamicsFactor or a number
+
+
+class CartesianMotion:
+    def __init__(self, target, reference_type: ReferenceType = ReferenceType.Absolute,
+                 relative_dynamics_factor=1.0, return_when_finished: bool = True,
+                 ee_frame=None):
+        pose = target.end_effector_pose if isinstance(target, RobotPose) else target
+        self.target = Affine(pose)
+        self.reference_type = reference_type
+        self.relative_dynamics_factor = relative_dynamics_factor
+        self.return_when_finished = return_when_finished
+        if ee_frame is not None:
+            raise CommandException("the stand-in moves the end effector frame only")
+
+    def duration(self, X0: np.ndarray, X1: np.ndarray, factor: float) -> float:
+        """The quintic blend's length that keeps its peak speed (1.875 d/T) and
+        acceleration (5.77 d/T^2) within the scaled limits, translation and rotation."""
+        distance, angle = _distance(X0, X1)
+        return max(1.875 * distance / (factor * TRANSLATION_VELOCITY),
+                   np.sqrt(5.7735 * distance / (factor * TRANSLATION_ACCELERATION)),
+                   1.875 * angle / (factor * ROTATION_VELOCITY),
+                   np.sqrt(5.7735 * angle / (factor * ROTATION_ACCELERATION)))
+
+    def waypoint(self, X0: np.ndarray, X1: np.ndarray, tau: float) -> np.ndarray:
+        s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)  # rest to rest, smooth acceleration
+        X = np.eye(4)
+        X[:3, 3] = X0[:3, 3] + s * (X1[:3, 3] - X0[:3, 3])
+        X[:3, :3] = _quat_to_matrix(_slerp(_matrix_to_quat(X0[:3, :3]),
+                                           _matrix_to_quat(X1[:3, :3]), s))
+        return X
+
+
 _PLANTS: dict[str, object] = {}
 _PLANTS_LOCK = threading.Lock()
 
@@ -209,8 +284,12 @@ class Robot:
     def move(self, motion, asynchronous: bool = False) -> None:
         if self._error is not None or self.has_errors:
             raise ControlException("libfranka: Move command rejected: robot has errors")
+        if isinstance(motion, CartesianMotion):
+            self._move_cartesian(motion, asynchronous)
+            return
         if not isinstance(motion, CartesianImpedanceTrackingMotion):
-            raise CommandException("the stand-in runs CartesianImpedanceTrackingMotion only")
+            raise CommandException("the stand-in runs CartesianImpedanceTrackingMotion and "
+                                   "CartesianMotion only")
         self._plant.configure(motion.gains)
         motion._robot = self
         self._motion = motion
@@ -219,12 +298,52 @@ class Robot:
         if not asynchronous:
             self.join_motion()
 
-    def poll_motion(self) -> bool:
-        self._read()
+    def _move_cartesian(self, motion: CartesianMotion, asynchronous: bool) -> None:
+        if asynchronous or not motion.return_when_finished:
+            raise CommandException("the stand-in runs a CartesianMotion synchronously only")
+        if self._motion is not None:
+            raise CommandException("the stand-in does not switch control modes mid-motion")
+        X0, _ = self._read()
+        X0 = np.array(X0, dtype=float)
+        X1 = motion.target.matrix
+        if motion.reference_type is ReferenceType.Relative:
+            X1 = X0 @ X1
+        factor = _factor(motion.relative_dynamics_factor) * _factor(
+            self.relative_dynamics_factor)
+        length = motion.duration(X0, X1, factor)
+        self._motion = motion
+        start = time.perf_counter()
+        window = max(1, round(REST_WINDOW / MOTION_STEP))
+        poses = []
+        while True:
+            elapsed = time.perf_counter() - start
+            tau = 1.0 if length <= 0 else min(1.0, elapsed / length)
+            self._plant.send_reference(motion.waypoint(X0, X1, tau))
+            time.sleep(MOTION_STEP)
+            self._read()
+            self._raise_error()
+            if tau < 1.0:
+                continue
+            poses.append(np.array(self._state[0], dtype=float))
+            if len(poses) > window:
+                moved, turned = _distance(poses[-1 - window], poses[-1])
+                if moved <= REST_TRANSLATION and turned <= REST_ROTATION:
+                    break
+            if elapsed > length + SETTLE_TIME:
+                break
+        self._motion = None
+
+    def _raise_error(self) -> None:
+        """A reflex or a lost connection ends the motion and leaves the robot in error
+        until recover_from_errors, as libfranka's do."""
         if self._error is not None:
             error, self._error, self._motion = self._error, None, None
             self._failed = True
             raise error
+
+    def poll_motion(self) -> bool:
+        self._read()
+        self._raise_error()
         return self._motion is not None
 
     def join_motion(self, timeout: float | None = None) -> bool:

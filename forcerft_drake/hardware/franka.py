@@ -11,6 +11,13 @@ clip value bounds the force by at most sqrt(3) more here.
 The TCP is ``ee_to_tcp`` in franky's end-effector frame (the frame Desk's end-effector
 configuration defines); identity when Desk's end effector is already the TCP.
 
+Before the tracking starts, ``move_to`` brings the TCP to an episode's start pose (R29)
+with franky's own point-to-point motion, ``CartesianMotion(Affine, ReferenceType.Absolute,
+relative_dynamics_factor=...)`` (python/bind_motion_cartesian_pos.cpp of franky): a
+jerk-limited trajectory of the robot's own position controller, which ends at its target,
+where the impedance motion would leave the stiffness's static error. The factor scales
+franky's Cartesian velocity, acceleration and jerk limits.
+
 ``franky`` is the module to use: the real one (``import franky``), or
 ``forcerft_drake.hardware.fake_franky`` in loopback.
 """
@@ -43,9 +50,15 @@ class FrankaArm:
         self.recovered = False
 
     def connect(self) -> np.ndarray:
-        """Connect, recover from a previous episode's errors, set the collision thresholds
-        and start the impedance motion at the current pose; returns X_base_tcp (4x4). A
-        robot that does not answer is one ForceRFTError line."""
+        """``open`` and ``start_tracking``: the impedance motion holds the current pose;
+        returns X_base_tcp (4x4)."""
+        self.open()
+        return self.start_tracking()
+
+    def open(self) -> None:
+        """Connect, recover from a previous episode's errors and set the collision
+        thresholds; nothing moves. A robot that does not answer is one ForceRFTError
+        line."""
         franky = self._franky
         if franky is None:
             try:
@@ -64,11 +77,37 @@ class FrankaArm:
                 self.recovered = bool(robot.recover_from_errors())
             robot.set_collision_behavior([self.collision_torque] * 7,
                                          [self.collision_force] * 6)
-            self.motion = franky.CartesianImpedanceTrackingMotion(**self.gains)
-            X_ee = robot.current_pose.end_effector_pose
-            self.motion.set_reference(franky.CartesianReference(target=X_ee))
-            robot.move(self.motion, asynchronous=True)
         except Exception as error:  # noqa: BLE001
+            raise ForceRFTError(f"FR3 at {self.host}: {str(error).splitlines()[0]}") from None
+
+    def move_to(self, X_base_tcp: np.ndarray, speed_factor: float) -> tuple[str, str] | None:
+        """Move the TCP to ``X_base_tcp`` and return when the motion has ended (R29's start
+        pose); None, or (reflex | connection, libfranka's message) as ``poll`` reports
+        them: a fault during the move is the same protective stop as during tracking.
+        Only before ``start_tracking``: franky runs one motion, of one control mode, at a
+        time."""
+        if self.motion is not None:
+            raise RuntimeError("move_to runs before the impedance tracking starts")
+        franky = self._franky
+        X_ee = np.asarray(X_base_tcp, dtype=float) @ self._X_tcp_ee
+        try:
+            motion = franky.CartesianMotion(self._affine(X_ee), franky.ReferenceType.Absolute,
+                                            relative_dynamics_factor=float(speed_factor))
+            self.robot.move(motion)  # synchronous: its reflex is raised here, not polled
+        except Exception as error:  # noqa: BLE001 - classified as the tracking's faults
+            return self._fault(error)
+        return None
+
+    def start_tracking(self) -> np.ndarray:
+        """Start the impedance motion at the current pose; returns X_base_tcp (4x4)."""
+        franky = self._franky
+        try:
+            self.motion = franky.CartesianImpedanceTrackingMotion(**self.gains)
+            X_ee = self.robot.current_pose.end_effector_pose
+            self.motion.set_reference(franky.CartesianReference(target=X_ee))
+            self.robot.move(self.motion, asynchronous=True)
+        except Exception as error:  # noqa: BLE001
+            self.motion = None
             raise ForceRFTError(f"FR3 at {self.host}: cannot start the impedance motion: "
                                 f"{str(error).splitlines()[0]}") from None
         return self.tcp_pose()
@@ -82,27 +121,31 @@ class FrankaArm:
 
     def send(self, X_base_tcp: np.ndarray) -> None:
         """The new reference of the impedance motion (the TCP pose in the base frame)."""
-        franky = self._franky
         X_ee = np.asarray(X_base_tcp, dtype=float) @ self._X_tcp_ee
+        self.motion.set_reference(self._franky.CartesianReference(target=self._affine(X_ee)))
+
+    def _affine(self, X: np.ndarray):
         from forcerft_drake.hardware.fake_franky import _matrix_to_quat
 
-        self.motion.set_reference(franky.CartesianReference(
-            target=franky.Affine(X_ee[:3, 3], _matrix_to_quat(X_ee[:3, :3]))))
+        return self._franky.Affine(X[:3, 3], _matrix_to_quat(X[:3, :3]))
 
     def poll(self) -> tuple[str, str] | None:
         """None while the motion runs; otherwise (reflex | connection, libfranka's message)."""
-        franky = self._franky
         try:
             running = self.robot.poll_motion()
-        except franky.NetworkException as error:
+        except Exception as error:  # noqa: BLE001 - anything stops the robot
+            return self._fault(error)
+        return None if running else (REFLEX, "the impedance motion ended")
+
+    def _fault(self, error: Exception) -> tuple[str, str]:
+        franky = self._franky
+        if isinstance(error, franky.NetworkException):
             return CONNECTION, str(error).splitlines()[0]
-        except franky.ControlException as error:
+        if isinstance(error, franky.ControlException):
             message = str(error).splitlines()[0]
             lost = "communication_constraints_violation" in message
             return (CONNECTION if lost else REFLEX), message
-        except Exception as error:  # noqa: BLE001 - anything else stops the robot too
-            return REFLEX, f"{type(error).__name__}: {error}"
-        return None if running else (REFLEX, "the impedance motion ended")
+        return REFLEX, f"{type(error).__name__}: {error}"
 
     def stop(self) -> None:
         if self.robot is not None:

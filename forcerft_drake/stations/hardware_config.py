@@ -23,6 +23,16 @@ class HardwareConfig:
     # s between the station's ticks: read the devices, check them, move the impedance
     # reference (franky's own loop runs at 1 kHz in C++); the watchdogs' resolution.
     loop_period: float = 0.004
+    # The move to each episode's sampled start pose (R29), after the operator's reset and
+    # before the first decision: franky's relative dynamics factor, the fraction of its
+    # Cartesian velocity, acceleration and jerk limits (1.7-3 m/s, by libfranka build).
+    # Slow, since the held object travels near the fixtures: 0.05 is at most 8.5-15 cm/s
+    # (franky's README starts there too); at most 0.2.
+    start_speed_factor: float = 0.05
+    # Where the move ends farther than this from the start pose, the trial starts from
+    # another state than the simulation's: a protective stop (start_pose), not a start.
+    start_tolerance: float = 0.002  # m
+    start_angle_tolerance: float = 0.0175  # rad (1 deg)
 
     # OnRobot HEX-E (Ethernet DAQ over UDP).
     ft_host: str = "192.168.1.1"  # the Compute Box's address (OnRobot's default)
@@ -61,3 +71,7 @@ class HardwareConfig:
     # Loopback rehearsal (station.loopback): how often the cell renders its cameras.
     loopback_camera_fps: float = 10.0
     loopback_start_timeout: float = 120.0  # s for the cell's process to come up
+    # The cell's robot (and the object in its hand) starts this far from the sampled start
+    # pose (x y z in the base frame, m; r p y about the TCP, rad), as an operator's reset
+    # leaves it: rehearses the move to the start pose.
+    loopback_start_offset: list[float] = field(default_factory=lambda: [0.0] * 6)

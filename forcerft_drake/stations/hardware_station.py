@@ -37,6 +37,15 @@ success/failure annotation is a real cell's outcome, R20, and it confirms each r
 line, before anything moves); ``set_initial_state`` calls it, so the episode runner treats
 both stations alike; ``close()`` releases them. With ``loopback`` the devices are the fakes
 of a ``stations.loopback_cell`` process whose SimStation is the world.
+
+R29's "same initialization protocol": ``set_initial_state`` then moves the TCP to the
+episode's sampled start pose (``init.tcp_pose``, the simulation's seeded state) with
+franky's point-to-point motion at ``start_speed_factor``, before the impedance tracking and
+the first decision; the gripper stays as the reset left it (the object in the hand). The
+pose reached is reported (``start_pose`` in ``timing``); a fault during the move, or a
+pose farther than ``start_tolerance``/``start_angle_tolerance`` from the target, is a
+protective stop latched at the first tick (``robot_reflex``, ``robot_connection``,
+``start_pose``): the trial fails with its cause instead of starting elsewhere.
 """
 
 from __future__ import annotations
@@ -74,6 +83,24 @@ _FT_CAUSES = {"ft_order": StopCause.FT_ORDER, "ft_status": StopCause.FT_STATUS,
 
 def _pose_matrix(pose6) -> np.ndarray:
     return vector_to_pose(pose6).GetAsMatrix4()
+
+
+def pose_error(X: np.ndarray, X_target: np.ndarray) -> tuple[float, float]:
+    """(m, rad) from ``X_target`` to ``X`` (4x4 poses)."""
+    X_error = RigidTransform(X_target).inverse() @ RigidTransform(X)
+    return (float(np.linalg.norm(X[:3, 3] - X_target[:3, 3])),
+            float(X_error.rotation().ToAngleAxis().angle()))
+
+
+def start_pose_miss(X: np.ndarray, X_target: np.ndarray, tolerance: float,
+                    angle_tolerance: float) -> str | None:
+    """None within tolerance of R29's start pose; else the stop's one-line cause."""
+    distance, angle = pose_error(X, X_target)
+    if distance <= tolerance and angle <= angle_tolerance:
+        return None
+    return (f"the TCP stopped {1000 * distance:.1f} mm / {np.degrees(angle):.2f} deg from "
+            f"the start pose (tolerance {1000 * tolerance:g} mm / "
+            f"{np.degrees(angle_tolerance):.2g} deg)")
 
 
 class Devices(SimpleNamespace):
@@ -173,6 +200,9 @@ class HardwareInterface(LeafSystem):
         discrete_state.set_value(self._reference_index, np.r_[X[:3, 3], quat, 0.0])
         discrete_state.set_value(self._measured_index, np.r_[
             pose_to_vector(RigidTransform(X)), width, np.zeros(6)])
+        if station.start_fault is not None:  # the move to the start pose failed (R29)
+            station.latch(status, *station.start_fault, context.get_time())
+            discrete_state.set_value(self._status_index, status)
 
     def _update(self, context, discrete_state):
         status = context.get_discrete_state(self._status_index).value().copy()
@@ -214,6 +244,8 @@ class HardwareStation(Diagram):
         self._processes: list = []
         self._stale_since = None
         self._sent_once = False
+        self.start_pose: dict | None = None  # the move to R29's start pose: where it ended
+        self.start_fault: tuple[int, str] | None = None  # its stop, latched at the first tick
         self._last_privileged = {}
         hw = self.hardware
         self._X_tcp_sensor = _pose_matrix(hw.sensor_in_tcp)
@@ -280,10 +312,13 @@ class HardwareStation(Diagram):
         return all(now - camera.stamp() <= self.hardware.camera_max_age
                    for camera in cameras)
 
-    def connect(self) -> Devices:
-        """Open every device, or fail with one line before anything moves."""
+    def connect(self, start: np.ndarray | None = None) -> Devices:
+        """Open every device, or fail with one line before anything moves. With ``start``
+        (X_base_tcp), then move the TCP there before the impedance tracking starts (R29);
+        the F/T bias follows, at rest at the start pose."""
         if self.devices is not None:
             return self.devices
+        self.start_pose = self.start_fault = None
         import sys
 
         # The drivers' receiver threads must not wait the default 5 ms for the GIL while
@@ -320,16 +355,12 @@ class HardwareStation(Diagram):
                             max_rotation_error=p.max_rotation_error,
                             collision_force=hw.collision_force,
                             collision_torque=hw.collision_torque, X_ee_tcp=self._X_ee_tcp)
-            arm.connect()
+            arm.open()
             opened.append(arm)
             ft = HexE(ft_host, ft_port, timeout=0.5, force_range=hw.ft_force_range,
                       torque_range=hw.ft_torque_range)
             ft.connect(hw.ft_speed_ms, hw.ft_filter)
             opened.append(ft)
-            if hw.ft_bias_at_start:
-                ft.bias()
-                self._R_bias = (arm.tcp_pose() @ self._X_tcp_sensor)[:3, :3]
-                self._wait_for_bias(ft)
             gripper = Robotiq2F85(gripper_port, device_id=hw.gripper_device_id,
                                   timeout=hw.gripper_timeout,
                                   poll_period=hw.gripper_poll_period,
@@ -338,6 +369,14 @@ class HardwareStation(Diagram):
             opened.append(gripper)
             cameras = self._open_cameras(link)
             opened.extend(cameras)
+            if start is not None:
+                self._move_to_start(arm, np.asarray(start, dtype=float))
+            if self.start_fault is None or self.start_fault[0] == StopCause.START_POSE:
+                arm.start_tracking()  # after a reflex franky refuses it: the robot brakes
+            if hw.ft_bias_at_start:
+                ft.bias()
+                self._R_bias = (arm.tcp_pose() @ self._X_tcp_sensor)[:3, :3]
+                self._wait_for_bias(ft)
         except BaseException:
             for device in reversed(opened):
                 device.close()
@@ -345,6 +384,28 @@ class HardwareStation(Diagram):
             raise
         self.devices = Devices(arm=arm, ft=ft, gripper=gripper, cameras=cameras, link=link)
         return self.devices
+
+    def _move_to_start(self, arm, X_start: np.ndarray) -> None:
+        """R29's start pose, reached or not: the report, and the stop to latch if not."""
+        hw = self.hardware
+        began, X_from = time.perf_counter(), arm.tcp_pose()
+        problem = arm.move_to(X_start, hw.start_speed_factor)
+        X = arm.tcp_pose()
+        distance, angle = pose_error(X, X_start)
+        self.start_pose = {
+            "target": pose_to_vector(RigidTransform(X_start)).tolist(),
+            "from": pose_to_vector(RigidTransform(X_from)).tolist(),
+            "reached": pose_to_vector(RigidTransform(X)).tolist(),
+            "error_mm": 1000 * distance, "error_deg": float(np.degrees(angle)),
+            "seconds": time.perf_counter() - began, "wall": time.perf_counter()}
+        if problem is not None:
+            kind, detail = problem
+            cause = StopCause.CONNECTION if kind == "connection" else StopCause.REFLEX
+            self.start_fault = (cause, f"moving to the start pose: {detail}")
+            return
+        miss = start_pose_miss(X, X_start, hw.start_tolerance, hw.start_angle_tolerance)
+        if miss is not None:
+            self.start_fault = (StopCause.START_POSE, miss)
 
     def _wait_for_bias(self, ft) -> None:
         # The device applies a command within a few milliseconds (OnRobot's client waits
@@ -468,16 +529,18 @@ class HardwareStation(Diagram):
         """The real world is where it is: connect to it (SimStation's call, so the episode
         runner treats both stations alike). On a real cell with a human operator, first
         wait for the operator to confirm the scene is back in its initial state (R29); the
-        loopback cell starts from its own."""
+        loopback cell starts from its own. Then move the TCP to the sampled start pose, the
+        simulation's for the same seed (R29's same initialization protocol)."""
         if not self.loopback and hasattr(self._operator, "prompt_reset"):
             self._operator.prompt_reset()
-        self.connect()
+        self.connect(start=_pose_matrix(self.init.tcp_pose))
 
     def inject(self, index: int, value: float = 1.0) -> None:
-        """Rehearse a fault in the loopback cell (``loopback_link.F_*``)."""
-        if self.devices is None or self.devices.link is None:
-            raise RuntimeError("faults can be injected in loopback only")
-        self.devices.link.set_fault(index, value)
+        """Rehearse a fault in the loopback cell (``loopback_link.F_*``), from the cell's
+        start on: a fault during the move to the start pose included."""
+        if not self._processes:
+            raise RuntimeError("faults can be injected in a running loopback cell only")
+        self._link.set_fault(index, value)
 
     # -- reads ------------------------------------------------------------------------------
     def read_tcp(self) -> np.ndarray:
@@ -620,9 +683,11 @@ class HardwareStation(Diagram):
     def timing(self) -> dict:
         """Decision-loop timing of the paced run: the lateness of each 10 Hz tick after
         the wall clock's schedule, and overruns (a tick later than a whole period)."""
-        prior = {} if self._prior is None else {"prior": self._prior.timing()}
+        extra = {} if self._prior is None else {"prior": self._prior.timing()}
+        if self.start_pose is not None:
+            extra["start_pose"] = {k: v for k, v in self.start_pose.items() if k != "wall"}
         if len(self.ticks) < 2:
-            return {"decisions": len(self.ticks), **prior}
+            return {"decisions": len(self.ticks), **extra}
         t = np.array([tick[0] for tick in self.ticks])
         wall = np.array([tick[1] for tick in self.ticks])
         lateness = (wall - wall[0]) - (t - t[0])
@@ -638,7 +703,7 @@ class HardwareStation(Diagram):
                               "max": 1000 * float(deviation.max())},
                 "overruns": int(np.sum(lateness > DECISION_PERIOD)),
                 "faults": [{k: v for k, v in f.items() if k != "wall"} for f in self.faults],
-                **prior}
+                **extra}
 
 
 def _annotation(operator) -> bool | None:

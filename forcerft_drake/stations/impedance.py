@@ -31,10 +31,11 @@ class StopCause:
     # The hardware station's device faults (issue 12; stations/hardware_station.py).
     FT_TIMEOUT, FT_ORDER, FT_STATUS, FT_RANGE = 5, 6, 7, 8
     REFLEX, CONNECTION, GRIPPER, CAMERA, OPERATOR, DRIVER = 9, 10, 11, 12, 13, 14
+    START_POSE = 15  # the move to R29's start pose ended out of tolerance
     NAMES = {0: "none", 1: "force", 2: "torque", 3: "workspace", 4: "joint_limit",
              5: "ft_timeout", 6: "ft_out_of_order", 7: "ft_status", 8: "ft_out_of_range",
              9: "robot_reflex", 10: "robot_connection", 11: "gripper", 12: "camera_stale",
-             13: "operator_device", 14: "driver_error"}
+             13: "operator_device", 14: "driver_error", 15: "start_pose"}
 
 
 @dataclass

@@ -37,6 +37,27 @@ def _cross(a, b):
     return np.cross(a, b)
 
 
+def displaced(init, held_object: str, offset):
+    """``init`` with the TCP, and the object in its hand, moved by ``offset`` (x y z in the
+    base frame, r p y about the TCP): where an operator's reset may leave the robot."""
+    import dataclasses
+
+    from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
+
+    offset = np.asarray(offset, dtype=float)
+    if not np.any(offset):
+        return init
+    X_tcp = vector_to_pose(init.tcp_pose)
+    X_new = X_tcp @ vector_to_pose(np.r_[0.0, 0.0, 0.0, offset[3:]])
+    X_new.set_translation(X_new.translation() + offset[:3])
+    objects = dict(init.objects)
+    if held_object in objects:  # the grasp travels with the hand
+        X_object = X_new @ X_tcp.inverse() @ vector_to_pose(objects[held_object])
+        objects[held_object] = pose_to_vector(X_object).tolist()
+    return dataclasses.replace(init, tcp_pose=pose_to_vector(X_new).tolist(),
+                               objects=objects)
+
+
 class Cell:
     def __init__(self, task, init, config, hardware, link):
         from pydrake.math import RigidTransform, RollPitchYaw
@@ -45,6 +66,7 @@ class Cell:
         from forcerft_drake.stations.kinematics import X_GRIPPER_TCP
         from forcerft_drake.stations.sim_station import TOOL_BODIES, SimStation
 
+        init = displaced(init, task.held_object, hardware.loopback_start_offset)
         self.task, self.init, self.link, self.hardware = task, init, link, hardware
         self._RigidTransform, self._RollPitchYaw = RigidTransform, RollPitchYaw
         self.station = SimStation(task, init, config)
