@@ -1,12 +1,15 @@
 """A prior on its own demonstration frames (teacher-forced, no closed loop): how far its
 predicted targets lie from the labels (issue 10's diagnosis, docs/prior.md "Session 18").
 
-    .venv/bin/python scripts/teacher_forced.py PRIOR_DIR DEMOS_DIR [--episodes 25]
+    .venv/bin/python scripts/teacher_forced.py PRIOR_DIR DEMOS_DIR [--episodes 25] \
+        [--yaw-seconds 3 --yaw-every 30]
 
 - lateral: frames in the last 4 s to 1 s of each episode; the chunk's last slot, predicted
   minus labelled, in mm (mean, median, std per axis);
-- yaw: frames 0, 30 and 60 of each episode; the yaw change over the chunk in the labels and
-  in the prediction, in degrees, and their correlation.
+- yaw: every ``--yaw-every``-th frame of each episode's first ``--yaw-seconds`` (default:
+  frames 0, 30 and 60); the yaw change over the chunk in the labels and in the prediction,
+  in degrees, and their correlation. An expert that turns over the socket (session 19)
+  turns 1-3 s in: ``--yaw-seconds 5 --yaw-every 10`` covers it.
 The decoder starts from x_1 = 0 (noise_scale 0), so the figures do not depend on a seed.
 """
 
@@ -33,6 +36,8 @@ def main() -> None:
     parser.add_argument("prior")
     parser.add_argument("demos")
     parser.add_argument("--episodes", type=int, default=25)
+    parser.add_argument("--yaw-seconds", type=float, default=3.0)
+    parser.add_argument("--yaw-every", type=int, default=30, help="frames (30 a second)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     prior = PriorPolicy(args.prior, noise_scale=0.0)
@@ -41,7 +46,7 @@ def main() -> None:
     for episode in np.unique(chunks.episode)[:args.episodes]:
         rows = np.flatnonzero(chunks.episode == episode)
         frames = [(i, "lateral") for i in rows[max(0, len(rows) - 120):len(rows) - 30:10]]
-        frames += [(i, "yaw") for i in rows[0:90:30]]
+        frames += [(i, "yaw") for i in rows[0:round(30 * args.yaw_seconds):args.yaw_every]]
         for i, kind in frames:
             predicted = from_model(prior(observation(chunks, i)), chunks.states[i],
                                    prior.stats.action)
