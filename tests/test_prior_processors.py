@@ -12,8 +12,10 @@ that chunk.
 Not bit for bit: lerobot's normalizer keeps its statistics in float32 (its ``load_state_dict``
 casts them), while the runtime normalizes with the float64 statistics of forcerft_prior.json.
 The inputs then differ by float32 rounding (<= 2e-5 units measured on the shipped priors, whose
-old 0.1 mm gripper floor is the worst case) and the chunks by < 1e-6 units. TOL is ten times
-that; a wrong statistic moves the chunk by more than a hundred times TOL.
+old 0.1 mm gripper floor is the worst case) and the chunks by < 1e-6 units on most priors; a
+trained decoder can amplify that rounding over its 10 Euler steps (the session-19 plug
+SmolVLA-SFT: 4e-5 units on the gripper axis, 0.35 um). AGREE bounds that; a wrong statistic
+moves the chunk by more than a hundred times TOL, ten times AGREE.
 """
 
 import json
@@ -51,7 +53,8 @@ from forcerft_drake.prior.processor_steps import ToolDownStateProcessorStep
 from forcerft_drake.prior.runtime import CAMERA_KEYS, PriorPolicy
 from forcerft_drake.prior.sft import SFTConfig, train_prior
 
-TOL = 1e-5  # normalized action units
+TOL = 1e-5  # normalized action units: 100 TOL is what a wrong statistic must exceed
+AGREE = 1e-4  # normalized action units: lerobot's chunk against the runtime's (rounding)
 SEED = 1234
 SHIPPED = sorted(p.parent for p in (REPO_ROOT / "models" / "priors").glob("*/*/config.json"))
 INSTRUCTION = "insert the plug into the socket"
@@ -179,10 +182,10 @@ def assert_same_chunk_as_runtime(directory, policy, obs):
     stats = PriorStats.load(directory)
     expected = runtime_chunk(directory, obs)
     actual = lerobot_chunk(policy, preprocessor, postprocessor, obs)
-    assert deviation(actual, expected, stats) < TOL
-    # Also in physical units (m, rad, gripper m): TOL stds per axis, plus float32 rounding.
+    assert deviation(actual, expected, stats) < AGREE
+    # Also in physical units (m, rad, gripper m): AGREE stds per axis, plus float32 rounding.
     physical = stats.action.denormalize(expected)
-    assert np.all(np.abs(actual - physical) <= TOL * stats.action.std + 1e-6 * np.abs(physical))
+    assert np.all(np.abs(actual - physical) <= AGREE * stats.action.std + 1e-6 * np.abs(physical))
     return preprocessor, postprocessor, expected
 
 
