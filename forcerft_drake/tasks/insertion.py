@@ -102,7 +102,7 @@ class InsertionController(ScriptedController):
         self.entry_z = fixture[2]
         self.goal_z = init.params["goal_depth_z"] + fixture[2] - init.params["entry_z"]
         self.yaw = self._closest_yaw(fixture[3], init.tcp_pose[5], symmetry)
-        self.approach_yaw = init.tcp_pose[5]  # held until the opening is in view
+        self.approach_yaw = init.tcp_pose[5]  # held until it hovers over the socket
         self.release_width = release_width
         self.settle_time = settle_time
 
