@@ -265,8 +265,17 @@ class RayExecutor:
         os.environ.setdefault("RAY_raylet_start_wait_time_s", "120")
         try:
             if address == "local":
-                ray.init(num_cpus=cpus, include_dashboard=False, runtime_env=env,
-                         log_to_driver=False)
+                # This Ray ignores the variable and waits 30 s; a local start that timed
+                # out (twice in four CI runs here) is tried once more from scratch.
+                for attempt in (1, 2):
+                    try:
+                        ray.init(num_cpus=cpus, include_dashboard=False, runtime_env=env,
+                                 log_to_driver=False)
+                        break
+                    except Exception as error:  # noqa: BLE001 - Ray raises a bare one
+                        if attempt == 2 or "timed out during startup" not in str(error):
+                            raise RuntimeError(str(error)) from None
+                        ray.shutdown()
             else:
                 ray.init(address=address, runtime_env=env, log_to_driver=False)
         except (ConnectionError, RuntimeError, ValueError) as error:
