@@ -66,3 +66,20 @@ def test_task_perception_unchanged(capture):
 def test_parse(capture):
     assert capture.parse_seeds("1000-1002,1005") == [1000, 1001, 1002, 1005]
     assert capture.parse_radii("task,0,0.5") == [None, 0.0, 0.5]
+
+
+@pytest.mark.parametrize("seed", [1004, 1006])
+def test_the_chamfer_captures_a_plug_arriving_beyond_the_straight_clearance(capture, seed):
+    """Issue 10, deliverable 5: the socket's 1 mm x 45 deg entry chamfer guides a plug that
+    the nominal controller (no force feedback) lands 1.8 mm off the axis, where the
+    chamfer-free socket's capture half-width was ~0.85 mm (docs/prior.md)."""
+    from forcerft_drake.scenario import load_scenario
+
+    task = make_task("plug_insertion")
+    init = capture.with_fixed_error("plug_insertion", task.sample_initial_state(seed), 0.0018,
+                                    capture.error_direction(seed), exact_grasp=True,
+                                    exact_yaw=True)
+    scenario = load_scenario(SCRIPT.parents[1] / "diagrams" / "plug_insertion.yaml")
+    result = capture.run_one(task, init, "nominal", scenario, full=False)
+    assert max(abs(v) for v in result["arrival_offset_xy"]) > 0.0012
+    assert result["success"], result["outcome"]
