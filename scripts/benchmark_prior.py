@@ -7,11 +7,13 @@ With one torch thread: the median wall time of one 50 x 7 chunk (10 Euler steps,
 real station observation, for every checkpoint under models/priors/; the median time of one
 batch-4 SFT update (data assembly, forward, backward, AdamW) when a dataset is given; and the
 full-training wall times the shipped checkpoints recorded. With ``--backbone`` it times
-untrained priors on that backbone instead (latency does not depend on the weights), and the
-update with it (``--freeze-vision``: lerobot's frozen vision encoder). With ``--server`` each
-shipped prior's chunk is also timed through lerobot's async policy server on loopback (a
-subprocess: ``python -m lerobot_policy_force_smolvla.policy_server``, one torch thread, no
-pacing), as the MotionPrior's client (``prior.remote``) sees it: send, infer, receive. Prints
+untrained priors on that backbone instead (latency does not depend on the weights), decoded as
+``PriorPolicy`` decodes, with the median CPU time of the chunk beside the wall time (where the
+two differ, the process waited for a core), and the update with it (``--freeze-vision``:
+lerobot's frozen vision encoder). With ``--server`` each shipped prior's chunk is also timed
+through lerobot's async policy server on loopback (a subprocess: ``python -m
+lerobot_policy_force_smolvla.policy_server``, one torch thread, no pacing), as the
+MotionPrior's client (``prior.remote``) sees it: send, infer, receive. Prints
 the 1-minute load average too: on two shared cores, other processes inflate every figure (and
 the server shares them with the client here).
 """
@@ -111,26 +113,31 @@ def server_chunk_latency(checkpoint: Path, chunks: int, address: str) -> tuple[f
             statistics.median(b - a for a, b in zip(in_process, served, strict=True)))
 
 
-def fresh_chunk_latency(backbone: str, use_force: bool, chunks: int) -> float:
-    """The chunk latency of an untrained prior on ``backbone``: timing does not depend on
-    the weights, so a backbone can be judged before any SFT."""
+def fresh_chunk_latency(backbone: str, use_force: bool, chunks: int) -> tuple[float, float]:
+    """The chunk latency of an untrained prior on ``backbone``, decoded as ``PriorPolicy``
+    decodes (cached denoising): timing does not depend on the weights, so a backbone can be
+    judged before any SFT. The medians of wall and of CPU time (s): on shared cores the wall
+    time includes waiting for one."""
     from forcerft_drake.prior.factory import make_policy, make_prior_config
+    from forcerft_drake.prior.modeling_force_smolvla import enable_cached_denoising
     from forcerft_drake.prior.processor_force_smolvla import prepare_batch
 
     policy = make_policy(make_prior_config(use_force=use_force, backbone=backbone)).eval()
+    enable_cached_denoising(policy.model)
     obs = observation("plug_insertion")
     raw = {"observation.state": torch.zeros(1, 7), "observation.wrench": torch.zeros(1, 6),
            "task": [obs["instruction"]]}
     for camera, key in zip(("camera_ext", "camera_wrist"), policy.config.image_features,
                            strict=True):
         raw[key] = torch.from_numpy(obs["images"][camera].transpose(2, 0, 1).copy())[None] / 255
-    times = []
+    times, cpu_times = [], []
     for _ in range(chunks + 1):
-        tick = time.perf_counter()
+        tick, cpu_tick = time.perf_counter(), time.thread_time()
         with torch.inference_mode():
             policy.predict_action_chunk(prepare_batch(policy, raw))
         times.append(time.perf_counter() - tick)
-    return statistics.median(times[1:])
+        cpu_times.append(time.thread_time() - cpu_tick)
+    return statistics.median(times[1:]), statistics.median(cpu_times[1:])
 
 
 def update_time(dataset: Path, use_force: bool, updates: int, backbone: str | None = None,
@@ -176,8 +183,9 @@ def main() -> None:
     if args.backbone:
         for use_force in (True, False):
             name = "force_prior" if use_force else "smolvla_sft"
-            latency = fresh_chunk_latency(args.backbone, use_force, args.chunks)
-            print(f"{args.backbone} {name}: chunk {1000 * latency:.1f} ms")
+            latency, cpu = fresh_chunk_latency(args.backbone, use_force, args.chunks)
+            print(f"{args.backbone} {name}: chunk {1000 * latency:.1f} ms "
+                  f"(CPU {1000 * cpu:.1f} ms)")
     server, address, workdir = start_server() if args.server else (None, None, None)
     for checkpoint in ([] if args.backbone else sorted(PRIORS_DIR.glob("*/*/config.json"))):
         path = checkpoint.parent

@@ -1,7 +1,8 @@
 """Force-conditioned SmolVLA: lerobot's SmolVLA plus the force-conditioned decoding of R6.
 
 ``ForceSmolVLAPolicy`` subclasses lerobot's ``SmolVLAPolicy`` and ``ForceFlowMatching``
-subclasses its ``VLAFlowMatching``; no lerobot code is copied. R6 needs two values that upstream
+subclasses its ``VLAFlowMatching``; no lerobot code is copied here (the denoising step's
+computation is restated in ``cached_denoising.py``, below). R6 needs two values that upstream
 computes inside methods and does not return, so the subclass picks them up where they pass
 through submodules instead of re-implementing those methods:
 
@@ -15,10 +16,14 @@ through submodules instead of re-implementing those methods:
 
 The wrench, the noisy action x_tau and the flow time tau reach the hooks through a per-call
 record that the policy opens (``ForceFlowMatching.force_call``): ``forward`` and ``denoise_step``
-are overridden only to store x_tau and tau there, ``embed_prefix`` only to store the prefix
-padding mask. Because P_i and w_i are fixed over a chunk's denoising steps, Z_F and its
-attention keys/values are computed once per chunk, at the first denoising step, and reused by
-the other Euler steps.
+store x_tau and tau there, ``embed_prefix`` the prefix padding mask. Because P_i and w_i are
+fixed over a chunk's denoising steps, Z_F and its attention keys/values are computed once per
+chunk, at the first denoising step, and reused by the other Euler steps.
+
+The steps themselves run through ``CachedDenoising`` (``prior/cached_denoising.py``; the plain
+SmolVLA baseline's too, through ``enable_cached_denoising``), which computes what is fixed over
+a chunk once, for the chunk latency; its chunks are upstream's bit for bit. Training never
+runs it.
 
 With alpha = 0 (``force_gate_init``) tanh(alpha) = 0 and the policy computes bit-for-bit what
 plain SmolVLA computes with the same weights and noise (tests/test_force_smolvla.py).
@@ -45,6 +50,7 @@ from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy, VLAFlowMatc
 from lerobot.utils.import_utils import require_package
 from torch import Tensor, nn
 
+from forcerft_drake.prior.cached_denoising import CachedDenoising
 from forcerft_drake.prior.configuration_force_smolvla import (
     PRIOR_STATS_ATTRIBUTE,
     WRENCH_KEY,
@@ -198,11 +204,16 @@ class GatedCrossAttention(nn.Module):
         return self.key(z), self.value(z), mask
 
     def forward(self, h: Tensor, noisy_actions: Tensor, time: Tensor,
-                context: tuple[Tensor, Tensor, Tensor]) -> Tensor:
+                context: tuple[Tensor, Tensor, Tensor], time_enc: Tensor | None = None) -> Tensor:
+        """``time_enc``: enc(tau), if the caller has it: the denoising steps keep SmolVLA's
+        suffix embedding of tau (``CachedDenoising.time_embedding``), the same encoding at the
+        same width, instead of computing it twice a step."""
         b, horizon, _ = h.shape
         key, value, mask = context
-        time_enc = create_sinusoidal_pos_embedding(time, self.feature_dim, self.min_period,
-                                                   self.max_period, device=h.device).to(h.dtype)
+        if time_enc is None:
+            time_enc = create_sinusoidal_pos_embedding(time, self.feature_dim, self.min_period,
+                                                       self.max_period, device=h.device)
+        time_enc = time_enc.to(h.dtype)
         query = self.query(torch.cat([
             h,
             noisy_actions[..., :self.action_dim].to(h.dtype),
@@ -211,6 +222,7 @@ class GatedCrossAttention(nn.Module):
         ], dim=-1))
         attended = _attend(query, key.to(h.dtype), value.to(h.dtype), mask, self.heads)
         return h + torch.tanh(self.alpha) * self.out(attended)
+
 
 
 @dataclass
@@ -222,6 +234,7 @@ class ForceCall:
     prefix_out: Tensor | None = None
     noisy_actions: Tensor | None = None
     time: Tensor | None = None
+    time_encoding: Tensor | None = None  # enc(tau) of a denoising step; in training, None
     context: tuple[Tensor, Tensor, Tensor] | None = None
     route: RouteStats | None = None
 
@@ -250,6 +263,7 @@ class ForceFlowMatching(VLAFlowMatching):
             config.force_cross_heads, config.force_gate_init, config.min_period,
             config.max_period)
         self._call: ForceCall | None = None
+        self._denoising = CachedDenoising(self)
         self._text_model().norm.register_forward_hook(self._capture_prefix)
         self.action_out_proj.register_forward_pre_hook(self._condition_action_features)
 
@@ -308,7 +322,8 @@ class ForceFlowMatching(VLAFlowMatching):
     def denoise_step(self, prefix_pad_masks, past_key_values, x_t, timestep):
         call = self._active_call()
         call.noisy_actions, call.time = x_t, timestep
-        return super().denoise_step(prefix_pad_masks, past_key_values, x_t, timestep)
+        call.time_encoding = self._denoising.time_embedding(timestep)
+        return self._denoising(prefix_pad_masks, past_key_values, x_t, timestep)
 
     def _capture_prefix(self, module, args, output):
         # The first call of the text model's final norm in a record is the prefix's (the
@@ -330,7 +345,16 @@ class ForceFlowMatching(VLAFlowMatching):
         if call.context is None:
             self._fuse(call)
         (features,) = args
-        return (self.force_cross_attention(features, call.noisy_actions, call.time, call.context),)
+        return (self.force_cross_attention(features, call.noisy_actions, call.time, call.context,
+                                           call.time_encoding),)
+
+
+def enable_cached_denoising(model: VLAFlowMatching) -> None:
+    """Decode a plain SmolVLA model's chunks through ``CachedDenoising`` as the force prior does
+    (``ForceFlowMatching`` always does; lerobot's ``SmolVLAPolicy`` is not subclassed here, so
+    its model gets the method on the instance, as lerobot's own ``compile_model`` does)."""
+    if not isinstance(model, ForceFlowMatching):
+        model.denoise_step = CachedDenoising(model)
 
 
 class ForceSmolVLAPolicy(SmolVLAPolicy):

@@ -29,11 +29,15 @@ class PriorPolicy:
 
     def __init__(self, checkpoint: str | Path, noise_scale: float = 1.0):
         from forcerft_drake.prior.factory import load_policy
+        from forcerft_drake.prior.modeling_force_smolvla import enable_cached_denoising
 
         self.checkpoint = Path(checkpoint)
         self.noise_scale = float(noise_scale)
         self.stats = PriorStats.load(self.checkpoint)
         self.policy = load_policy(self.checkpoint)
+        # The force prior's model always decodes this way; lerobot's plain SmolVLA (the SFT
+        # baseline) otherwise decodes uncached, to the same chunks but slower.
+        enable_cached_denoising(self.policy.model)
         self.uses_force = self.policy.config.type == "force_smolvla"
         self.image_size = tuple(self.policy.config.input_features[IMAGE_KEYS[0]].shape[1:])
 
