@@ -159,6 +159,50 @@ def test_fr3_driver_over_the_franky_stand_in():
         FrankaArm("nowhere", franky=fake_franky).connect()
 
 
+def test_the_franky_stand_in_behaves_as_frankys_code_does():
+    """franky-control 2.0.0 as its source reads (and as it ran against franky-sim):
+    poll_motion is joinMotion(0 ms), True once the motion has ended; set_reference rejects a
+    rotation that is not orthonormal (Affine does not normalize its quaternion) and
+    CartesianReference takes an Affine only; Robot.stop preempts a torque motion with a
+    ControlException that leaves no robot error; a motion runs once; the driver ends its
+    motion with a TorqueStopMotion."""
+    plant = fake_franky.KinematicPlant(speed=1.0)
+    fake_franky.register_plant("test-robot", plant)
+    try:
+        robot = fake_franky.Robot("test-robot")
+        assert robot.poll_motion() and not robot.is_in_control  # nothing runs
+        motion = fake_franky.CartesianImpedanceTrackingMotion()
+        robot.move(motion, asynchronous=True)
+        assert not robot.poll_motion() and robot.is_in_control
+        q = 1.001 * np.array([0.0, 0.0, 0.6, 0.8])  # xyzw, not of unit norm
+        with pytest.raises(ValueError, match="orthonormal"):
+            motion.set_reference(fake_franky.CartesianReference(
+                target=fake_franky.Affine([0.0, 0.0, 0.0], q)))
+        with pytest.raises(TypeError):
+            fake_franky.CartesianReference(target=np.eye(4))
+        with pytest.raises(fake_franky.MotionReuseException):
+            robot.move(motion, asynchronous=True)
+        robot.stop()
+        assert not robot.is_in_control
+        with pytest.raises(fake_franky.ControlException, match="preempted"):
+            robot.poll_motion()
+        assert robot.poll_motion() and not robot.has_errors
+        assert issubclass(fake_franky.NetworkException, fake_franky.FrankaException)
+
+        arm = FrankaArm("test-robot", franky=fake_franky)
+        arm.connect()
+        X = np.eye(4)
+        X[:3, :3] *= 1 + 1e-5  # a rotation off orthonormal: sent as its unit quaternion
+        arm.send(X)
+        assert arm.poll() is None
+        arm.stop()  # TorqueStopMotion: ends the motion without a preemption
+        assert not arm.robot.is_in_control and arm.robot.poll_motion()
+        assert not arm.robot.has_errors
+        arm.close()
+    finally:
+        fake_franky.unregister_plant("test-robot")
+
+
 def test_fr3_driver_moves_to_a_pose_before_the_tracking_starts():
     """R29's start pose through franky's point-to-point CartesianMotion: reached, no faster
     than the speed factor allows, only before the impedance motion; a reflex during it is

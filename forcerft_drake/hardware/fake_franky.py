@@ -10,14 +10,22 @@ station's own impedance controller (stations/impedance.py, the simulated counter
 franky's) closes the loop inside the plant, and this module reproduces franky's calls and
 exceptions around it.
 
-Names and signatures follow franky's stubs (``franky/_franky.pyi``): ``Affine(translation,
-quaternion xyzw)``, ``RobotPose.end_effector_pose``, ``CartesianReference(target=...)``,
-``CartesianImpedanceTrackingMotion(translational_stiffness=..., rotational_stiffness=...,
-translational_error_clip=..., rotational_error_clip=...).set_reference``, ``Robot(
-fci_hostname)`` with ``set_collision_behavior``, ``move(motion, asynchronous=True)``,
-``poll_motion``, ``join_motion``, ``stop``, ``recover_from_errors``, ``has_errors``,
-``is_in_control``, ``current_pose``, ``current_joint_positions``; ``ControlException``
-(reflexes) and ``NetworkException`` (a lost connection). The start pose's point-to-point
+Names and signatures follow franky-control 2.0.0's pybind bindings (python/bind_*.cpp of
+TimSchneider42/franky, v2.0.0; the wheel's ``franky/_franky.pyi`` is generated from them):
+``Affine(translation, quaternion xyzw)`` or ``Affine(4x4)``, ``RobotPose.end_effector_pose``,
+``CartesianReference(target=Affine)``, ``CartesianImpedanceTrackingMotion(
+translational_stiffness=..., rotational_stiffness=..., translational_error_clip=...,
+rotational_error_clip=...).set_reference`` (validated as franky does: an orthonormal
+rotation, else ValueError), ``TorqueStopMotion``, ``Robot(fci_hostname)`` with
+``set_collision_behavior(torque_thresholds, force_thresholds)``, ``move(motion,
+asynchronous=True)``, ``poll_motion``, ``join_motion``, ``stop``, ``recover_from_errors``,
+``has_errors``, ``is_in_control``, ``current_pose``, ``current_joint_positions``;
+``ControlException`` (reflexes, and a torque motion preempted by ``stop``),
+``NetworkException`` (a lost connection) and ``CommandException``, all of franky's
+``Exception`` (``FrankaException`` here, so as not to shadow Python's). Where franky's
+docstring and its code differ, the fake follows the code: ``poll_motion`` is
+``joinMotion(0 ms)`` (include/franky/robot.hpp), True once the motion has ended, not while
+it runs as its docstring says. The start pose's point-to-point
 motion: ``CartesianMotion(target, ReferenceType.Absolute, relative_dynamics_factor=...)``
 moved synchronously (franky's ``python/bind_motion_cartesian_pos.cpp``); its trajectory is
 interpolated here and fed to the plant as references, within franky's Cartesian limits
@@ -41,20 +49,34 @@ import time
 import numpy as np
 
 
-class ControlException(Exception):  # noqa: N818 - franky's name
+class FrankaException(Exception):  # noqa: N818 - franky's ``Exception`` (franka::Exception)
     pass
 
 
-class NetworkException(Exception):  # noqa: N818 - franky's name
+class ControlException(FrankaException):  # noqa: N818 - franky's name
     pass
 
 
-class CommandException(Exception):  # noqa: N818 - franky's name
+class NetworkException(FrankaException):  # noqa: N818 - franky's name
     pass
 
 
-def _quat_to_matrix(q) -> np.ndarray:
-    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
+class CommandException(FrankaException):  # noqa: N818 - franky's name
+    pass
+
+
+class MotionReuseException(Exception):  # noqa: N818 - franky's name, not a franka one
+    pass
+
+
+PREEMPTED = "libfranka: Move command preempted!"
+
+
+def _quat_to_matrix(q, normalize: bool = True) -> np.ndarray:
+    """xyzw; with ``normalize=False`` as Eigen's toRotationMatrix, which franky's Affine uses:
+    a quaternion not of unit norm gives a rotation block that is not orthonormal."""
+    q = np.asarray(q, dtype=float)
+    x, y, z, w = q / np.linalg.norm(q) if normalize else q
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
@@ -93,17 +115,19 @@ def _matrix_to_quat(R) -> np.ndarray:
 
 
 class Affine:
-    def __init__(self, translation=None, quaternion=None):
+    def __init__(self, translation=None, quaternion=None, *, transformation_matrix=None):
         matrix = np.eye(4)
-        if translation is not None and np.shape(translation) == (4, 4):
+        if transformation_matrix is not None:
+            matrix = np.array(transformation_matrix, dtype=float)
+        elif translation is not None and np.shape(translation) == (4, 4):
             matrix = np.array(translation, dtype=float)
         elif isinstance(translation, Affine):
             matrix = translation.matrix.copy()
         else:
             if translation is not None:
                 matrix[:3, 3] = np.asarray(translation, dtype=float)
-            if quaternion is not None:
-                matrix[:3, :3] = _quat_to_matrix(quaternion)
+            if quaternion is not None:  # franky's Affine does not normalize it
+                matrix[:3, :3] = _quat_to_matrix(quaternion, normalize=False)
         self._matrix = matrix
 
     @property
@@ -135,35 +159,73 @@ class RobotPose:
         self.elbow_state = elbow_state
 
 
+def _validate_isometry(matrix: np.ndarray, name: str, tolerance: float = 1e-6) -> None:
+    """franky's validateIsometry (include/franky/motion/torque_control_utils.hpp)."""
+    if not np.all(np.isfinite(matrix)):
+        raise ValueError(f"{name} must contain only finite values")
+    R = matrix[:3, :3]
+    gram = R.T @ R  # Eigen's isApprox: Frobenius norms, relative to the smaller one
+    if np.linalg.norm(gram - np.eye(3)) > tolerance * min(np.linalg.norm(gram), np.sqrt(3)):
+        raise ValueError(f"{name} must have an orthonormal rotation block")
+    if abs(np.linalg.det(R) - 1.0) > tolerance:
+        raise ValueError(f"{name} must have a right-handed rotation block (det == +1)")
+    if np.any(np.abs(matrix[3, :3]) > tolerance) or abs(matrix[3, 3] - 1.0) > tolerance:
+        raise ValueError(f"{name} must have a homogeneous last row of (0, 0, 0, 1)")
+
+
 class CartesianReference:
     def __init__(self, target: Affine | None = None, target_twist=None,
                  target_acceleration=None):
+        if target is not None and not isinstance(target, Affine):  # pybind converts no array
+            raise TypeError("CartesianReference: target must be an Affine")
         self.target = Affine() if target is None else Affine(target)
         self.target_twist, self.target_acceleration = target_twist, target_acceleration
 
 
-class CartesianImpedanceTrackingMotion:
+class _Motion:
+    """franky runs a motion object once (MotionReuseException, include/franky/robot.hpp)."""
+
+    _started = False
+
+
+class CartesianImpedanceTrackingMotion(_Motion):
     def __init__(self, translational_stiffness: float = 500, rotational_stiffness: float = 50,
-                 translational_error_clip=None, rotational_error_clip=None, **kwargs):
+                 translational_error_clip=(0.10, 0.10, 0.10),
+                 rotational_error_clip=(0.25, 0.25, 0.25), gains_time_constant: float = 0.1,
+                 **kwargs):
         self.gains = {"translational_stiffness": float(translational_stiffness),
                       "rotational_stiffness": float(rotational_stiffness),
-                      "translational_error_clip": None if translational_error_clip is None
-                      else np.asarray(translational_error_clip, dtype=float).tolist(),
-                      "rotational_error_clip": None if rotational_error_clip is None
-                      else np.asarray(rotational_error_clip, dtype=float).tolist()}
+                      "translational_error_clip":
+                          np.asarray(translational_error_clip, dtype=float).tolist(),
+                      "rotational_error_clip":
+                          np.asarray(rotational_error_clip, dtype=float).tolist()}
+        self.gains_time_constant = float(gains_time_constant)
         self._reference: CartesianReference | None = None
         self._robot: Robot | None = None
 
     def set_reference(self, reference: CartesianReference) -> None:
         matrix = reference.target.matrix
-        if not np.all(np.isfinite(matrix)):
-            raise ValueError("reference must be finite")  # franky validates references
+        _validate_isometry(matrix, "target")
         self._reference = reference
-        if self._robot is not None and self._robot.is_in_control:
-            self._robot._plant.send_reference(matrix)
+        robot = self._robot
+        if robot is not None and robot.is_in_control and robot._motion is self:
+            robot._plant.send_reference(matrix)
 
     def get_reference(self) -> CartesianReference | None:
-        return self._reference
+        if self._reference is None:
+            return None
+        r = self._reference
+        return CartesianReference(r.target, r.target_twist, r.target_acceleration)
+
+
+class TorqueStopMotion(_Motion):
+    """franky's graceful end of a torque motion: it damps the arm to rest where it is, then
+    finishes (python/bind_motion_torque.cpp); the plant here holds the pose it has."""
+
+    def __init__(self, damping=None, ramp_duration: float = 0.2, velocity_epsilon: float = 0.02,
+                 max_duration: float = 2.0, compensate_coriolis: bool = True,
+                 max_delta_tau: float = 1.0):
+        self.ramp_duration, self.max_duration = float(ramp_duration), float(max_duration)
 
 
 class ReferenceType(enum.Enum):
@@ -193,11 +255,13 @@ def _factor(value) -> float:
     return float(getattr(value, "velocity", value))  # RelativeDynamicsFactor or a number
 
 
-class CartesianMotion:
+class CartesianMotion(_Motion):
     def __init__(self, target, reference_type: ReferenceType = ReferenceType.Absolute,
                  relative_dynamics_factor=1.0, return_when_finished: bool = True,
                  ee_frame=None):
         pose = target.end_effector_pose if isinstance(target, RobotPose) else target
+        if not isinstance(pose, Affine):  # franky: a CartesianState, RobotPose or Affine
+            raise TypeError("CartesianMotion: target must be an Affine or a RobotPose")
         self.target = Affine(pose)
         self.reference_type = reference_type
         self.relative_dynamics_factor = relative_dynamics_factor
@@ -240,10 +304,18 @@ def unregister_plant(hostname: str) -> None:
 class Robot:
     control_rate = 0.001
     degrees_of_freedom = 7
+    # s without a state: the connection is lost. libfranka gives up after a few missed
+    # 1 kHz packets; the rehearsal's plant publishes after each chunk it advances, and
+    # on a loaded 2-core machine 50 ms gaps happen (stops before any fault was injected).
+    # Not a constructor argument: franky's Robot has none of the kind.
+    state_timeout = 0.1
+    # s recover_from_errors waits for the plant to clear its reflex: franky's blocks until
+    # libfranka's automatic recovery has ended, and the loopback cell clears it a chunk later
+    recover_timeout = 1.0
 
     def __init__(self, fci_hostname: str, relative_dynamics_factor: float = 1.0,
                  default_torque_threshold: float = 20.0, default_force_threshold: float = 30.0,
-                 timeout: float = 0.1, **kwargs):
+                 **kwargs):
         with _PLANTS_LOCK:
             plant = _PLANTS.get(fci_hostname)
         if plant is None:
@@ -252,12 +324,9 @@ class Robot:
         self.fci_hostname = fci_hostname
         self.relative_dynamics_factor = relative_dynamics_factor
         self._plant = plant
-        # s without a state: the connection is lost. libfranka gives up after a few missed
-        # 1 kHz packets; the rehearsal's plant publishes after each chunk it advances, and
-        # on a loaded 2-core machine 50 ms gaps happen (stops before any fault was injected)
-        self._timeout = timeout
-        self._motion: CartesianImpedanceTrackingMotion | None = None
+        self._motion: CartesianImpedanceTrackingMotion | CartesianMotion | None = None
         self._error: Exception | None = None
+        self._failed = False  # a reflex or a lost connection ended a motion
         self._last_alive, self._alive_at = None, time.perf_counter()
         self._state = None
         plant.set_collision(default_force_threshold, default_torque_threshold)
@@ -273,7 +342,7 @@ class Robot:
             if reflex:
                 self._error = ControlException(
                     f"libfranka: Move command aborted: motion aborted by reflex! [{reflex}]")
-            elif now - self._alive_at > self._timeout:
+            elif now - self._alive_at > self.state_timeout:
                 self._error = NetworkException("libfranka: UDP receive: Timeout")
         return self._state
 
@@ -282,19 +351,33 @@ class Robot:
                                   float(np.max(torque_thresholds)))
 
     def move(self, motion, asynchronous: bool = False) -> None:
+        if not isinstance(motion, CartesianMotion | CartesianImpedanceTrackingMotion
+                          | TorqueStopMotion):
+            raise CommandException("the stand-in runs CartesianImpedanceTrackingMotion, "
+                                   "TorqueStopMotion and CartesianMotion only")
+        if motion._started:
+            raise MotionReuseException("the motion has already been started")
         if self._error is not None or self.has_errors:
             raise ControlException("libfranka: Move command rejected: robot has errors")
+        motion._started = True
         if isinstance(motion, CartesianMotion):
             self._move_cartesian(motion, asynchronous)
             return
-        if not isinstance(motion, CartesianImpedanceTrackingMotion):
-            raise CommandException("the stand-in runs CartesianImpedanceTrackingMotion and "
-                                   "CartesianMotion only")
+        if isinstance(motion, TorqueStopMotion):
+            # takes over the running torque motion and ends at rest, where the arm is
+            if isinstance(self._motion, CartesianImpedanceTrackingMotion):
+                pose, _ = self._read()
+                self._plant.send_reference(np.array(pose, dtype=float))
+                self._motion = None
+            return
         self._plant.configure(motion.gains)
         motion._robot = self
         self._motion = motion
-        if motion._reference is not None:
-            self._plant.send_reference(motion._reference.target.matrix)
+        # franky's tracking motion starts from the measured pose until a reference is set
+        # (initImpl, src/motion/cartesian_impedance_tracking_motion.cpp)
+        reference = (motion._reference.target.matrix if motion._reference is not None
+                     else np.array(self._read()[0], dtype=float))
+        self._plant.send_reference(reference)
         if not asynchronous:
             self.join_motion()
 
@@ -335,37 +418,45 @@ class Robot:
 
     def _raise_error(self) -> None:
         """A reflex or a lost connection ends the motion and leaves the robot in error
-        until recover_from_errors, as libfranka's do."""
+        until recover_from_errors, as libfranka's do; a preemption by ``stop`` ends it
+        without an error. Raised once, as franky rethrows its stored exception once."""
         if self._error is not None:
             error, self._error, self._motion = self._error, None, None
-            self._failed = True
+            self._failed = str(error) != PREEMPTED
             raise error
 
     def poll_motion(self) -> bool:
+        """franky's joinMotion(0 ms): True once the motion has ended (or none runs)."""
         self._read()
         self._raise_error()
-        return self._motion is not None
+        return self._motion is None
 
     def join_motion(self, timeout: float | None = None) -> bool:
         deadline = None if timeout is None else time.monotonic() + timeout
         while deadline is None or time.monotonic() < deadline:
-            if not self.poll_motion():
+            if self.poll_motion():
                 return True
             time.sleep(0.01)
         return False
 
     def stop(self) -> None:
-        self._motion = None
+        """libfranka's stop: a running control loop is preempted with a ControlException,
+        which the next poll_motion or join_motion raises."""
+        if self._motion is not None and self._error is None:
+            self._error = ControlException(PREEMPTED)
 
     def recover_from_errors(self) -> bool:
         self._plant.recover()
+        deadline = time.monotonic() + self.recover_timeout
+        while self._plant.state()[3] and time.monotonic() < deadline:
+            time.sleep(0.005)
         self._error, self._failed = None, False
-        return True
+        return not self.has_errors  # franky's: whether the recovery succeeded
 
     @property
     def has_errors(self) -> bool:
         self._read()
-        return bool(getattr(self, "_failed", False) or self._plant.state()[3])
+        return bool(self._failed or self._plant.state()[3])
 
     @property
     def is_in_control(self) -> bool:

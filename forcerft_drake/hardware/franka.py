@@ -3,13 +3,16 @@ station's reference, franky's collision thresholds from the scenario, and reflex
 connection losses reported, never raised, once the motion runs.
 
 franky's ``CartesianImpedanceTrackingMotion`` keeps one impedance controller alive in
-franky's 1 kHz C++ loop and reads the newest reference every cycle; the station updates
+franky's 1 kHz C++ loop and reads the newest reference every cycle (a wait-free buffer,
+src/motion/cartesian_impedance_tracking_motion.cpp of franky 2.0.0); the station updates
 it from its own loop (the interpolated 10 Hz target, as the simulated impedance controller
-does). franky clips the error per axis; the simulated controller clips its norm: the same
-clip value bounds the force by at most sqrt(3) more here.
+does), so no motion is re-issued per decision. franky clips the error per axis
+(src/motion/cartesian_impedance_base.cpp, cwiseMin/cwiseMax); the simulated controller
+clips its norm: the same clip value bounds the force by at most sqrt(3) more here.
 
-The TCP is ``ee_to_tcp`` in franky's end-effector frame (the frame Desk's end-effector
-configuration defines); identity when Desk's end effector is already the TCP.
+The TCP is ``ee_to_tcp`` in franky's end-effector frame (``current_pose`` is libfranka's
+O_T_EE, include/franky/robot.hpp: the frame Desk's end-effector configuration defines);
+identity when Desk's end effector is already the TCP.
 
 Before the tracking starts, ``move_to`` brings the TCP to an episode's start pose (R29)
 with franky's own point-to-point motion, ``CartesianMotion(Affine, ReferenceType.Absolute,
@@ -29,6 +32,9 @@ import numpy as np
 from forcerft_drake.errors import ForceRFTError
 
 REFLEX, CONNECTION = "reflex", "connection"
+# s to wait for franky's TorqueStopMotion, which gives up by itself after its max_duration
+# (2 s by default, python/bind_motion_torque.cpp of franky)
+STOP_TIMEOUT = 3.0
 
 
 class FrankaArm:
@@ -103,6 +109,8 @@ class FrankaArm:
         franky = self._franky
         try:
             self.motion = franky.CartesianImpedanceTrackingMotion(**self.gains)
+            # seeded where the robot is, as franky's CartesianImpedanceTracker does
+            # (franky/tracker.py), so that the first cycle pulls nowhere
             X_ee = self.robot.current_pose.end_effector_pose
             self.motion.set_reference(franky.CartesianReference(target=X_ee))
             self.robot.move(self.motion, asynchronous=True)
@@ -127,12 +135,22 @@ class FrankaArm:
     def _affine(self, X: np.ndarray):
         from forcerft_drake.hardware.fake_franky import _matrix_to_quat
 
-        return self._franky.Affine(X[:3, 3], _matrix_to_quat(X[:3, :3]))
+        # franky's Affine(translation, quaternion xyzw) takes the quaternion as given
+        # (python/bind_state_repr.cpp), and set_reference rejects a rotation that is not
+        # orthonormal to 1e-6 (validateIsometry, include/franky/motion/
+        # torque_control_utils.hpp) with a ValueError: the unit quaternion re-orthonormalizes.
+        q = _matrix_to_quat(X[:3, :3])
+        return self._franky.Affine(X[:3, 3], q / np.linalg.norm(q))
 
     def poll(self) -> tuple[str, str] | None:
         """None while the motion runs; otherwise (reflex | connection, libfranka's message)."""
+        # poll_motion is franky's joinMotion(0 ms) (include/franky/robot.hpp): True once
+        # the motion has ended, though its docstring and stub say "still in motion".
+        # Whether it runs is read from is_in_control, before the poll, so that a motion
+        # ending between the two is reported by the poll's exception, with its cause.
         try:
-            running = self.robot.poll_motion()
+            running = self.robot.is_in_control
+            self.robot.poll_motion()  # raises what ended the motion, once
         except Exception as error:  # noqa: BLE001 - anything stops the robot
             return self._fault(error)
         return None if running else (REFLEX, "the impedance motion ended")
@@ -148,11 +166,20 @@ class FrankaArm:
         return REFLEX, f"{type(error).__name__}: {error}"
 
     def stop(self) -> None:
-        if self.robot is not None:
-            try:
-                self.robot.stop()
-            except Exception:  # noqa: BLE001 - stopping a robot that is gone
-                pass
+        """End the impedance motion with franky's TorqueStopMotion: Robot.stop preempts a
+        torque loop without ramping the torque down (doc/guide/impedance-control.md of
+        franky, "Ending a Torque Motion"); it is the fallback when the ramp does not end."""
+        robot = self.robot
+        if robot is None:
+            return
+        try:
+            if self.motion is not None and robot.is_in_control:
+                robot.move(self._franky.TorqueStopMotion(), asynchronous=True)
+                if robot.join_motion(timeout=STOP_TIMEOUT):
+                    return
+            robot.stop()
+        except Exception:  # noqa: BLE001 - stopping a robot that is gone, or already stopped
+            pass
 
     def close(self) -> None:
         self.stop()
