@@ -326,6 +326,7 @@ class Robot:
         self._plant = plant
         self._motion: CartesianImpedanceTrackingMotion | CartesianMotion | None = None
         self._error: Exception | None = None
+        self._preempted = False  # the stored error is stop()'s preemption, not a fault
         self._failed = False  # a reflex or a lost connection ended a motion
         self._last_alive, self._alive_at = None, time.perf_counter()
         self._state = None
@@ -422,7 +423,7 @@ class Robot:
         without an error. Raised once, as franky rethrows its stored exception once."""
         if self._error is not None:
             error, self._error, self._motion = self._error, None, None
-            self._failed = str(error) != PREEMPTED
+            self._failed, self._preempted = not self._preempted, False
             raise error
 
     def poll_motion(self) -> bool:
@@ -443,14 +444,14 @@ class Robot:
         """libfranka's stop: a running control loop is preempted with a ControlException,
         which the next poll_motion or join_motion raises."""
         if self._motion is not None and self._error is None:
-            self._error = ControlException(PREEMPTED)
+            self._error, self._preempted = ControlException(PREEMPTED), True
 
     def recover_from_errors(self) -> bool:
         self._plant.recover()
         deadline = time.monotonic() + self.recover_timeout
         while self._plant.state()[3] and time.monotonic() < deadline:
             time.sleep(0.005)
-        self._error, self._failed = None, False
+        self._error, self._failed, self._preempted = None, False, False
         return not self.has_errors  # franky's: whether the recovery succeeded
 
     @property

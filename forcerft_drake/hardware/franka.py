@@ -133,14 +133,16 @@ class FrankaArm:
         self.motion.set_reference(self._franky.CartesianReference(target=self._affine(X_ee)))
 
     def _affine(self, X: np.ndarray):
-        from forcerft_drake.hardware.fake_franky import _matrix_to_quat
+        from pydrake.math import RotationMatrix
 
         # franky's Affine(translation, quaternion xyzw) takes the quaternion as given
         # (python/bind_state_repr.cpp), and set_reference rejects a rotation that is not
         # orthonormal to 1e-6 (validateIsometry, include/franky/motion/
-        # torque_control_utils.hpp) with a ValueError: the unit quaternion re-orthonormalizes.
-        q = _matrix_to_quat(X[:3, :3])
-        return self._franky.Affine(X[:3, 3], q / np.linalg.norm(q))
+        # torque_control_utils.hpp) with a ValueError: a unit quaternion of the nearest
+        # rotation re-orthonormalizes what the 4x4 products accumulated.
+        R = RotationMatrix.ProjectToRotationMatrix(np.asarray(X[:3, :3], dtype=float))
+        q = R.ToQuaternion()  # Drake's is unit, wxyz
+        return self._franky.Affine(X[:3, 3], np.array([q.x(), q.y(), q.z(), q.w()]))
 
     def poll(self) -> tuple[str, str] | None:
         """None while the motion runs; otherwise (reflex | connection, libfranka's message)."""
