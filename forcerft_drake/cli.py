@@ -420,11 +420,13 @@ def cmd_pretrain_backbone(args) -> int:
                             "forcerft render-corpus)")
     if not 0.0 <= args.near_fraction <= 1.0:
         raise ForceRFTError("--near-fraction must be between 0 and 1")
+    if args.yaw_weight < 0:
+        raise ForceRFTError("--yaw-weight must be at least 0")
     if args.peak_lr <= 0 or args.warmup < 0:
         raise ForceRFTError("--peak-lr must be positive and --warmup at least 0")
     config = PretrainConfig(updates=args.updates, batch_size=args.batch_size, seed=args.seed,
                             peak_lr=args.peak_lr, warmup=args.warmup,
-                            near_fraction=args.near_fraction)
+                            near_fraction=args.near_fraction, yaw_weight=args.yaw_weight)
     init_from = None if args.init_from is None else Path(args.init_from)
     summary = pretrain_backbone(Path(args.corpus), Path(args.out), config, resume=args.resume,
                                 progress=not args.quiet, init_from=init_from,
@@ -664,6 +666,9 @@ def build_parser() -> argparse.ArgumentParser:
     pretrain.add_argument("--near-fraction", type=float, default=PRETRAIN_DEFAULTS["near_fraction"],
                           help="share of each batch drawn from scenes near a fixture "
                           "(default: uniform over the corpus)")
+    pretrain.add_argument("--yaw-weight", type=float, default=0.0,
+                          help="weight of the dense yaw loss: the fixture's token in the "
+                          "wrist image regresses its relative yaw (default 0: off)")
     pretrain.add_argument("--init-from", metavar="BACKBONE", help="continue training this "
                           "pretrained backbone's weights (its geometry) with a fresh readout")
     pretrain.add_argument("--resume", action="store_true", help="continue an interrupted run")

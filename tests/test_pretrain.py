@@ -59,7 +59,8 @@ def test_the_readout_sees_the_images_through_smolvla_s_prefix(corpus, tmp_path):
     assert features.shape[:2] == pad.shape and features.shape[2] == 32
     # 2 images x (64 px / 8 px patches / shuffle 2)² = 16 tokens, 16 language, 1 state
     assert features.shape[1] == 2 * 16 + 16 + 1
-    out, logits, offsets = probe(images, tasks)
+    out, logits, offsets, yaw = probe(images, tasks)
+    assert yaw is None  # the dense yaw head only with PretrainConfig.yaw_weight > 0
     assert logits.shape == (2, 4, 16) and offsets.shape == (2, 4, 16, 2)
     flipped = {k: v.flip(-1) for k, v in images.items()}
     assert not torch.allclose(out, probe(flipped, tasks)[0])
@@ -201,3 +202,66 @@ def test_init_from_continues_a_backbone_s_weights(corpus, tmp_path):
         pretrain_backbone(corpus, tmp_path / "bad", one, init_from=tmp_path / "missing",
                           progress=False)
     assert not (tmp_path / "bad").exists()
+
+
+def _sin_cos(angles):
+    return np.stack([np.sin(angles), np.cos(angles)], 1)
+
+
+def test_yaw_error_is_taken_modulo_the_fixture_s_symmetry():
+    """The square socket at +44 deg and -44 deg of relative yaw is 2 deg apart, not 88; a
+    fixture without yaw symmetry (k = 1 stands for it here) keeps the full turn."""
+    k = np.array([4, 4, 2, 1])
+    truth = np.deg2rad([-44.0, 10.0, 89.0, 179.0])
+    predicted = np.deg2rad([44.0, 13.0, -89.0, -179.0])
+    error = pretrain.yaw_error_deg(_sin_cos(k * predicted), _sin_cos(k * truth), k)
+    np.testing.assert_allclose(error, [2.0, 3.0, 2.0, 2.0], atol=1e-9)
+
+
+def test_the_dense_yaw_loss_reads_the_fixture_s_wrist_token_only(tmp_path):
+    """yaw_loss scores the (sin, cos) at the token the fixture falls in in the wrist image,
+    and only for samples where it is in view and the fixture has a yaw."""
+    from forcerft_drake.prior.backbone import build_tiny_backbone
+
+    build_tiny_backbone(tmp_path / "b", **TINY)
+    probe = BackboneProbe(str(tmp_path / "b"), TARGET_SIZE, dense_yaw=True)
+    n = probe.grid ** 2
+    uv = torch.zeros(3, 4, 2)
+    uv[:, pretrain.FIXTURE_AT_WRIST] = torch.tensor([[40.0, 70.0], [5.0, 5.0], [100.0, 20.0]])
+    token, _ = probe.token_of(uv[:, pretrain.FIXTURE_AT_WRIST])
+    cols = slice(9, 11)
+    target = torch.zeros(3, TARGET_SIZE)
+    target[:, cols] = torch.tensor([[0.6, 0.8], [-1.0, 0.0], [0.0, 1.0]])
+    yaw = torch.full((3, n, 2), 5.0)  # wrong everywhere else
+    yaw[torch.arange(3), token] = target[:, cols]
+    visible = torch.ones(3, 4, dtype=torch.bool)
+    mask = torch.ones(3, TARGET_SIZE, dtype=torch.bool)
+    assert pretrain.yaw_loss(probe, yaw, uv, visible, target, mask, cols) == 0.0
+    yaw[0, token[0]] = torch.tensor([0.6, 0.5])  # 0.3 off in cos on the first sample
+    assert pretrain.yaw_loss(probe, yaw, uv, visible, target, mask, cols) == \
+        pytest.approx(0.3 / 3)
+    visible[0, pretrain.FIXTURE_AT_WRIST] = False  # out of view: not scored
+    assert pretrain.yaw_loss(probe, yaw, uv, visible, target, mask, cols) == 0.0
+    visible[0, pretrain.FIXTURE_AT_WRIST] = True
+    mask[0, cols] = False  # a ring: no yaw
+    assert pretrain.yaw_loss(probe, yaw, uv, visible, target, mask, cols) == 0.0
+
+
+def test_pretraining_with_the_dense_yaw_loss_reports_the_yaw_in_degrees(corpus, tmp_path):
+    config = PretrainConfig(**{**CONFIG.__dict__, "yaw_weight": 1.0})
+    summary = pretrain_backbone(corpus, tmp_path / "yaw", config, geometry=TINY,
+                                progress=False, log=lambda m: None)
+    held_out = summary["held_out"]
+    for source in ("global", "dense"):
+        assert set(held_out[f"fixture_yaw_deg_{source}_all"]) <= {"plug_insertion", "wiping"}
+        assert held_out[f"fixture_yaw_deg_{source}_all"]
+    assert summary["config"]["yaw_weight"] == 1.0
+    # The readout (with its yaw head) is discarded: the backbone is the same kind of file.
+    assert _weights(tmp_path / "yaw").keys() == _weights(
+        _plain(corpus, tmp_path)).keys()
+
+
+def _plain(corpus, tmp_path):
+    pretrain_backbone(corpus, tmp_path / "plain", CONFIG, geometry=TINY, progress=False,
+                      log=lambda m: None)
+    return tmp_path / "plain"

@@ -79,6 +79,9 @@ class PretrainConfig:
     # Share of each batch drawn from the samples near a fixture (``is_near``); 0 samples the
     # corpus uniformly. The prior's millimetres are made there, and they are ~1/3 of it.
     near_fraction: float = 0.0
+    # Weight of the dense yaw loss (``yaw_loss``); 0 leaves it out (and the probe without
+    # its head, as the shipped backbone was trained).
+    yaw_weight: float = 0.0
     seed: int = 0
     # Photometric augmentation (per image): brightness +-, contrast +-, colour gain +-, noise.
     augment: dict = field(default_factory=lambda: {"brightness": 0.08, "contrast": 0.15,
@@ -100,7 +103,8 @@ class BackboneProbe(nn.Module):
     projection are built with the SmolVLA but take no part (their weights never change).
     """
 
-    def __init__(self, backbone: str, target_dim: int, queries: int = 8):
+    def __init__(self, backbone: str, target_dim: int, queries: int = 8,
+                 dense_yaw: bool = False):
         super().__init__()
         from forcerft_drake.prior.factory import make_policy, make_prior_config
 
@@ -132,6 +136,10 @@ class BackboneProbe(nn.Module):
                                for camera in self.cameras]
         self.keypoint_heads = nn.ModuleList(nn.Linear(width, 3 * len(slots))
                                             for slots in self.keypoint_slots)
+        # The fixture's token in the wrist image regresses sin, cos of k x its relative yaw
+        # (``yaw_loss``): the square plug enters only within ~3 deg, and the pooled global
+        # readout learns the yaw slowly (held-out sin error 0.27, ~4 deg at best).
+        self.yaw_head = nn.Linear(width, 2) if dense_yaw else None
 
     @property
     def vlm(self) -> nn.Module:
@@ -165,10 +173,11 @@ class BackboneProbe(nn.Module):
         return outputs[0], pad
 
     def forward(self, images: dict[str, Tensor], tasks: list[str]
-                ) -> tuple[Tensor, Tensor, Tensor]:
-        """The global targets (B, T), and per keypoint (``corpus.KEYPOINTS``) the logits
-        over its camera's tokens (B, K, n) and the offsets within each token (B, K, n, 2,
-        in token units from the token's centre)."""
+                ) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
+        """The global targets (B, T), per keypoint (``corpus.KEYPOINTS``) the logits over
+        its camera's tokens (B, K, n) and the offsets within each token (B, K, n, 2, in
+        token units from the token's centre), and with ``dense_yaw`` each wrist token's
+        (sin, cos) of the fixture's relative yaw (B, n, 2; else None)."""
         features, pad = self.prefix(images, tasks)
         queries = self.queries[None].expand(features.shape[0], -1, -1)
         pooled, _ = self.pool(queries, features, features, key_padding_mask=~pad,
@@ -182,8 +191,11 @@ class BackboneProbe(nn.Module):
             for j, k in enumerate(slots):
                 logits[k] = out[..., 3 * j]
                 offsets[k] = out[..., 3 * j + 1:3 * j + 3]
+        wrist = self.cameras.index("wrist")
+        yaw = (None if self.yaw_head is None
+               else self.yaw_head(features[:, wrist * n:(wrist + 1) * n]))
         return (self.head(self.norm(pooled).flatten(1)), torch.stack(logits, 1),
-                torch.stack(offsets, 1))
+                torch.stack(offsets, 1), yaw)
 
     def token_of(self, uv: Tensor) -> tuple[Tensor, Tensor]:
         """The token index of 128 px pixel coordinates (..., 2) and the offset from its
@@ -309,6 +321,32 @@ def keypoint_loss(probe: BackboneProbe, logits: Tensor, offsets: Tensor, uv: Ten
     return ((ce + l1) * valid).sum() / valid.sum().clamp(min=1)
 
 
+FIXTURE_AT_WRIST = 2  # index of ("fixture", "wrist") in corpus.KEYPOINTS
+
+
+def yaw_loss(probe: BackboneProbe, yaw: Tensor, uv: Tensor, visible: Tensor,
+             target: Tensor, mask: Tensor, yaw_cols: slice) -> Tensor:
+    """L1 of the (sin, cos) of k x the fixture's relative yaw read at the token the
+    fixture falls in in the wrist image, over the samples where it is in view and the
+    fixture has a yaw (k > 0). In raw units: 1 deg of plug yaw moves sin(4 dyaw) by up
+    to 0.07, so an L1 keeps pulling down to a degree."""
+    token, _ = probe.token_of(uv[:, FIXTURE_AT_WRIST])
+    read = torch.gather(yaw, 1, token[:, None, None].expand(-1, 1, 2))[:, 0]
+    valid = (visible[:, FIXTURE_AT_WRIST] & mask[:, yaw_cols].all(1)).float()
+    error = (read - target[:, yaw_cols]).abs().sum(-1)
+    return (error * valid).sum() / valid.sum().clamp(min=1)
+
+
+def yaw_error_deg(predicted_sin_cos: np.ndarray, true_sin_cos: np.ndarray,
+                  symmetry: np.ndarray) -> np.ndarray:
+    """|yaw error| in degrees of the fixture's yaw modulo its symmetry k, from (sin, cos)
+    of k x the relative yaw."""
+    predicted = np.arctan2(predicted_sin_cos[:, 0], predicted_sin_cos[:, 1])
+    truth = np.arctan2(true_sin_cos[:, 0], true_sin_cos[:, 1])
+    wrapped = (predicted - truth + np.pi) % (2 * np.pi) - np.pi
+    return np.rad2deg(np.abs(wrapped)) / np.maximum(symmetry, 1)
+
+
 # -- checkpoints --------------------------------------------------------------------------------
 def _save_checkpoint(out: Path, step: int, probe: BackboneProbe, optimizer, sampler,
                      generator: torch.Generator, extra: dict) -> None:
@@ -341,12 +379,15 @@ def evaluate(probe: BackboneProbe, data: CorpusArrays, mean: np.ndarray, std: np
     probe.eval()
     count = data.size if samples is None else min(samples, data.size)
     indices = np.linspace(0, data.size - 1, count).round().astype(int)
-    predictions, pixels = [], []
+    predictions, pixels, dense = [], [], []
     for start in range(0, count, batch_size):
         images, tasks, _, _ = data.batch(indices[start:start + batch_size])
-        global_out, logits, offsets = probe(images, tasks)
+        global_out, logits, offsets, yaw = probe(images, tasks)
         predictions.append(global_out.numpy() * std + mean)
         pixels.append(probe.keypoint_pixels(logits, offsets).numpy())
+        if yaw is not None:  # read at the token the probe itself locates the fixture in
+            token = logits[:, FIXTURE_AT_WRIST].argmax(-1)
+            dense.append(yaw[torch.arange(len(token)), token].numpy())
     probe.train()
     predicted = np.concatenate(predictions)
     pixel_error = np.linalg.norm(np.concatenate(pixels) - data.uv[indices], axis=-1)
@@ -372,7 +413,24 @@ def evaluate(probe: BackboneProbe, data: CorpusArrays, mean: np.ndarray, std: np
                         "median": float(np.median(error[pick]) * 1e3),
                         "p90": float(np.percentile(error[pick], 90) * 1e3),
                         "n": int(pick.sum())}
-    from forcerft_drake.prior.corpus import KEYPOINTS
+    from forcerft_drake.prior.corpus import GEOMETRY, KEYPOINTS
+
+    # The fixture's yaw modulo its symmetry, in degrees: the square plug enters within ~3.
+    lo, hi = data.layout["fixture_yaw"]
+    symmetry = np.array([GEOMETRY[name].symmetry for name in data.task_names])[
+        data.task[indices]]
+    readouts = {"global": predicted[:, lo:hi]}
+    if dense:
+        readouts["dense"] = np.concatenate(dense)
+    for source, values in readouts.items():
+        error = yaw_error_deg(values, truth[:, lo:hi], symmetry)
+        for label, rows in (("near", near), ("all", np.ones_like(near))):
+            for k, task in enumerate(data.task_names):
+                pick = rows & (data.task[indices] == k) & mask[:, lo:hi].all(1)
+                if pick.any():
+                    report.setdefault(f"fixture_yaw_deg_{source}_{label}", {})[task] = {
+                        "median": float(np.median(error[pick])),
+                        "p90": float(np.percentile(error[pick], 90)), "n": int(pick.sum())}
 
     for k, (point, camera) in enumerate(KEYPOINTS):
         for label, rows in (("near", near), ("all", np.ones_like(near))):
@@ -431,7 +489,9 @@ def pretrain_backbone(corpus_dir: Path, out: Path, config: PretrainConfig,
     torch.manual_seed(config.seed)
     sampler = np.random.default_rng(config.seed)
     generator = torch.Generator().manual_seed(config.seed + 1)
-    probe = BackboneProbe(str(untrained), train.targets.shape[1], config.queries)
+    probe = BackboneProbe(str(untrained), train.targets.shape[1], config.queries,
+                          dense_yaw=config.yaw_weight > 0)
+    yaw_cols = slice(*train.layout["fixture_yaw"])
     optimizer = torch.optim.AdamW(probe.trainable(), lr=config.peak_lr,
                                   weight_decay=config.weight_decay)
     mean, std = train.standardizer()
@@ -458,11 +518,15 @@ def pretrain_backbone(corpus_dir: Path, out: Path, config: PretrainConfig,
             images, tasks, target, mask = train.batch(picked)
             uv, visible = train.keypoint_batch(picked)
             images = {k: augment(v, generator, config.augment) for k, v in images.items()}
-            target = (torch.from_numpy(target) - mean_t) / std_t
-            predicted, logits, offsets = probe(images, tasks)
-            loss = (masked_loss(predicted, target, torch.from_numpy(mask))
+            raw, mask = torch.from_numpy(target), torch.from_numpy(mask)
+            target = (raw - mean_t) / std_t
+            predicted, logits, offsets, yaw = probe(images, tasks)
+            loss = (masked_loss(predicted, target, mask)
                     + config.keypoint_weight * keypoint_loss(probe, logits, offsets, uv,
                                                               visible))
+            if yaw is not None:
+                loss = loss + config.yaw_weight * yaw_loss(probe, yaw, uv, visible, raw,
+                                                           mask, yaw_cols)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(probe.trainable(), config.grad_clip)
@@ -511,7 +575,11 @@ def _near_summary(report: dict) -> str:
     near = report.get("fixture_lateral_mm_near", {})
     text = ", ".join(f"{task} {v['median']:.2f}" for task, v in near.items()) or "-"
     wrist = report.get("keypoint_px_near", {}).get("fixture@wrist")
-    return text + (f"; wrist fixture keypoint {wrist['median']:.2f} px" if wrist else "")
+    text += f"; wrist fixture keypoint {wrist['median']:.2f} px" if wrist else ""
+    for source in ("global", "dense"):
+        yaw = report.get(f"fixture_yaw_deg_{source}_near", {}).get("plug_insertion")
+        text += f"; plug yaw ({source}) {yaw['median']:.2f} deg" if yaw else ""
+    return text
 
 
 def export_backbone(probe: BackboneProbe, untrained: Path, out: Path, summary: dict) -> None:
