@@ -64,6 +64,13 @@ def main() -> None:
     print(f"yaw change over the chunk (deg) over {len(yaw)} frames: labels mean |.| "
           f"{np.abs(yaw[:, 0]).mean():.2f}, predicted mean |.| {np.abs(yaw[:, 1]).mean():.2f}, "
           f"correlation {np.corrcoef(yaw[:, 0], yaw[:, 1])[0, 1]:.2f}")
+    # A prior may turn one way and not the other (docs/prior.md, "Session 22").
+    for name, rows in (("positive", yaw[:, 0] > 1.0), ("negative", yaw[:, 0] < -1.0)):
+        if rows.any():
+            fit = np.polyfit(yaw[rows, 0], yaw[rows, 1], 1)[0] if rows.sum() > 1 else np.nan
+            print(f"  labelled turns {name} (> 1 deg): {rows.sum()} frames, labels mean "
+                  f"{yaw[rows, 0].mean():.2f}, predicted mean {yaw[rows, 1].mean():.2f}, "
+                  f"slope {fit:.2f}")
     for label, predicted in yaw[np.argsort(-np.abs(yaw[:, 0]))[:5]]:
         print(f"  label {label:6.1f}  predicted {predicted:6.1f}")
 
