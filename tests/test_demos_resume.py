@@ -228,9 +228,15 @@ def test_ctrl_c_during_a_save_takes_effect_after_it():
     delivered when it is done, and the previous handlers are back."""
     from forcerft_drake.demos import _signals_held
 
-    handler = signal.getsignal(signal.SIGINT)
-    saved = []
-    with pytest.raises(KeyboardInterrupt), _signals_held():
-        signal.raise_signal(signal.SIGINT)
-        saved.append("episode")
-    assert saved == ["episode"] and signal.getsignal(signal.SIGINT) is handler
+    # Python's own Ctrl-C handler, whatever this process inherited or an earlier test left
+    # (a process started with SIGINT ignored never raises KeyboardInterrupt).
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        saved = []
+        with pytest.raises(KeyboardInterrupt), _signals_held():
+            signal.raise_signal(signal.SIGINT)
+            saved.append("episode")
+        assert saved == ["episode"]
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, inherited)

@@ -222,14 +222,16 @@ def test_the_dense_yaw_loss_reads_the_fixture_s_wrist_token_only(tmp_path):
     """yaw_loss scores the (sin, cos) at the token the fixture falls in in the wrist image,
     and only for samples where it is in view and the fixture has a yaw."""
     from forcerft_drake.prior.backbone import build_tiny_backbone
+    from forcerft_drake.prior.corpus import KEYPOINTS, TARGETS
 
+    assert KEYPOINTS[pretrain.FIXTURE_AT_WRIST] == ("fixture", "wrist")
     build_tiny_backbone(tmp_path / "b", **TINY)
     probe = BackboneProbe(str(tmp_path / "b"), TARGET_SIZE, dense_yaw=True)
     n = probe.grid ** 2
     uv = torch.zeros(3, 4, 2)
     uv[:, pretrain.FIXTURE_AT_WRIST] = torch.tensor([[40.0, 70.0], [5.0, 5.0], [100.0, 20.0]])
     token, _ = probe.token_of(uv[:, pretrain.FIXTURE_AT_WRIST])
-    cols = slice(9, 11)
+    cols = TARGETS["fixture_yaw"]
     target = torch.zeros(3, TARGET_SIZE)
     target[:, cols] = torch.tensor([[0.6, 0.8], [-1.0, 0.0], [0.0, 1.0]])
     yaw = torch.full((3, n, 2), 5.0)  # wrong everywhere else

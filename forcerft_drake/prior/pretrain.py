@@ -137,8 +137,8 @@ class BackboneProbe(nn.Module):
         self.keypoint_heads = nn.ModuleList(nn.Linear(width, 3 * len(slots))
                                             for slots in self.keypoint_slots)
         # The fixture's token in the wrist image regresses sin, cos of k x its relative yaw
-        # (``yaw_loss``): the square plug enters only within ~3 deg, and the pooled global
-        # readout learns the yaw slowly (held-out sin error 0.27, ~4 deg at best).
+        # (``yaw_loss``): the square plug enters only within ~3 deg, and this puts the yaw
+        # at one known token of P_i, where the action expert's attention can find it.
         self.yaw_head = nn.Linear(width, 2) if dense_yaw else None
 
     @property
