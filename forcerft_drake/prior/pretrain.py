@@ -52,6 +52,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from forcerft_drake.actions import wrap_angle
 from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.outputs import CHECKPOINTS, publish_checkpoint, start_or_resume
 from forcerft_drake.prior.backbone import BACKBONE_FILES, build_tiny_backbone
@@ -343,8 +344,7 @@ def yaw_error_deg(predicted_sin_cos: np.ndarray, true_sin_cos: np.ndarray,
     of k x the relative yaw."""
     predicted = np.arctan2(predicted_sin_cos[:, 0], predicted_sin_cos[:, 1])
     truth = np.arctan2(true_sin_cos[:, 0], true_sin_cos[:, 1])
-    wrapped = (predicted - truth + np.pi) % (2 * np.pi) - np.pi
-    return np.rad2deg(np.abs(wrapped)) / np.maximum(symmetry, 1)
+    return np.rad2deg(np.abs(wrap_angle(predicted - truth))) / np.maximum(symmetry, 1)
 
 
 # -- checkpoints --------------------------------------------------------------------------------
@@ -409,10 +409,8 @@ def evaluate(probe: BackboneProbe, data: CorpusArrays, mean: np.ndarray, std: np
             pick = rows & (data.task[indices] == k) & mask[:, lo:hi].all(1)
             if pick.any():
                 for kind, error in (("lateral", lateral), ("vertical", vertical)):
-                    report.setdefault(f"fixture_{kind}_mm_{label}", {})[task] = {
-                        "median": float(np.median(error[pick]) * 1e3),
-                        "p90": float(np.percentile(error[pick], 90) * 1e3),
-                        "n": int(pick.sum())}
+                    report.setdefault(f"fixture_{kind}_mm_{label}", {})[task] = _spread(
+                        error[pick] * 1e3)
     from forcerft_drake.prior.corpus import GEOMETRY, KEYPOINTS
 
     # The fixture's yaw modulo its symmetry, in degrees: the square plug enters within ~3.
@@ -428,19 +426,21 @@ def evaluate(probe: BackboneProbe, data: CorpusArrays, mean: np.ndarray, std: np
             for k, task in enumerate(data.task_names):
                 pick = rows & (data.task[indices] == k) & mask[:, lo:hi].all(1)
                 if pick.any():
-                    report.setdefault(f"fixture_yaw_deg_{source}_{label}", {})[task] = {
-                        "median": float(np.median(error[pick])),
-                        "p90": float(np.percentile(error[pick], 90)), "n": int(pick.sum())}
+                    report.setdefault(f"fixture_yaw_deg_{source}_{label}", {})[task] = \
+                        _spread(error[pick])
 
     for k, (point, camera) in enumerate(KEYPOINTS):
         for label, rows in (("near", near), ("all", np.ones_like(near))):
             pick = rows & data.uv_valid[indices, k]
             if pick.any():
-                report.setdefault(f"keypoint_px_{label}", {})[f"{point}@{camera}"] = {
-                    "median": float(np.median(pixel_error[pick, k])),
-                    "p90": float(np.percentile(pixel_error[pick, k], 90)),
-                    "n": int(pick.sum())}
+                report.setdefault(f"keypoint_px_{label}", {})[f"{point}@{camera}"] = \
+                    _spread(pixel_error[pick, k])
     return report
+
+
+def _spread(errors: np.ndarray) -> dict:
+    return {"median": float(np.median(errors)), "p90": float(np.percentile(errors, 90)),
+            "n": int(len(errors))}
 
 
 # -- the job ------------------------------------------------------------------------------
