@@ -25,6 +25,8 @@ overrides a key). commands:
   evaluate  run many seeded episodes of a scenario and count successes (R29)
   collect-demos  record demonstrations (scripted expert, or a human teleoperating) as a
                  LeRobotDataset v3
+  collect-corrections  record the scripted operator's corrections of a prior as more
+                       demonstrations (human-gated DAgger, issue 10)
   train-prior    supervised fine-tuning of the force prior or the SmolVLA-SFT baseline (R7)
   check-dataset  check that a LeRobotDataset has what the force prior needs (one line a problem)
   online         human-in-the-loop residual RL with an operator in the loop (R18-R27, R30)
@@ -239,6 +241,45 @@ def cmd_collect_demos(args) -> int:
     print(f"{summary.task}: {len(summary.seeds_kept)} demonstrations "
           f"({summary.demonstrator}) from {summary.attempts} "
           f"attempts ({summary.frames} frames, {summary.wall_time:.0f} s); wrote {args.out}")
+    return 0
+
+
+def cmd_collect_corrections(args) -> int:
+    from tqdm import tqdm
+
+    from forcerft_drake.corrections import CORRECTIONS_SUMMARY, collect_corrections
+
+    scenario = _scenario(args, {"controller": args.controller,
+                                "prior.checkpoint": args.prior})
+    bars = []
+
+    def progress(summary, result):
+        if not bars:
+            bars.append(tqdm(total=summary.runs_wanted, initial=summary.runs - 1, unit="run",
+                             disable=args.quiet))
+        bars[0].set_postfix(segments=summary.episodes - summary.demo_episodes,
+                            frames=summary.frames)
+        bars[0].update(summary.runs - bars[0].n)
+
+    try:
+        summary = collect_corrections(scenario, Path(args.demos) if args.demos else None,
+                                      Path(args.out), args.runs, args.first_seed,
+                                      resume=args.resume, progress=progress)
+    except KeyboardInterrupt:
+        for bar in bars:
+            bar.close()
+        done = (Path(args.out) / CORRECTIONS_SUMMARY).is_file()
+        print("forcerft: interrupted; " + ("the same command with --resume continues"
+                                           if done else "nothing was written"),
+              file=sys.stderr)
+        return 130
+    finally:
+        for bar in bars:
+            bar.close()
+    print(f"{summary.task}: {summary.episodes - summary.demo_episodes} correction segments "
+          f"({summary.frames} frames) from {summary.runs} runs of the prior, after "
+          f"{summary.demo_episodes} demonstrations ({summary.wall_time:.0f} s); wrote "
+          f"{args.out}")
     return 0
 
 
@@ -545,6 +586,30 @@ def build_parser() -> argparse.ArgumentParser:
                        "(1 sigma; default the task's 0.0025)")
     demos.add_argument("--quiet", action="store_true", help="no progress bar")
     demos.set_defaults(func=cmd_collect_demos)
+
+    corr = sub.add_parser(
+        "collect-corrections", help="the scripted operator's corrections of a prior as "
+        "demonstrations",
+        description="Run the scenario's prior (force_prior or smolvla_sft) with the task's "
+        "scripted corrective operator behind the HumanArbiter on seeds first-seed, "
+        "first-seed+1, ..., and write a dataset that holds the expert's demonstrations "
+        "(--demos, copied) followed by each takeover as one more episode: human-gated DAgger "
+        "for `forcerft train-prior` (docs/prior.md). Only the operator's commands become "
+        "labels. Progress in forcerft_corrections.json; --resume continues.")
+    _add_scenario_arguments(corr, task=True)
+    corr.add_argument("--controller", choices=["force_prior", "smolvla_sft"],
+                      help="the prior corrected (key controller)")
+    corr.add_argument("--prior", help="prior checkpoint directory (key prior.checkpoint)")
+    corr.add_argument("--demos", help="the expert's demonstrations (collect-demos) to start "
+                      "from; not needed with --resume")
+    corr.add_argument("--out", required=True, help="dataset directory, must be new or empty "
+                      "(or --resume)")
+    corr.add_argument("--runs", type=int, help="episodes of the prior (default 30)")
+    corr.add_argument("--first-seed", type=int, help="first initial-state seed (default 100)")
+    corr.add_argument("--resume", action="store_true",
+                      help="continue an interrupted collection from its next seed")
+    corr.add_argument("--quiet", action="store_true", help="no progress bar")
+    corr.set_defaults(func=cmd_collect_corrections)
 
     train = sub.add_parser(
         "train-prior", help="supervised fine-tuning of a prior (R7)",

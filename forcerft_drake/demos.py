@@ -330,7 +330,7 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
     if first_seed is not None and first_seed != summary.first_seed:
         raise ForceRFTError(f"--resume: {out} was collected from first seed "
                             f"{summary.first_seed}, not {first_seed}; nothing changed")
-    total = _saved_episodes(out)
+    total = saved_episodes(out)
     if total != len(summary.seeds_kept):
         # Only a kill during the second of a save gets here (signals wait for it).
         raise ForceRFTError(f"--resume: {out} holds {total} episodes but {DEMO_SUMMARY} "
@@ -338,7 +338,7 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
     return summary
 
 
-def _saved_episodes(out: Path) -> int:
+def saved_episodes(out: Path) -> int:
     try:
         return int(json.loads((out / "meta" / "info.json").read_text())["total_episodes"])
     except (OSError, ValueError, KeyError, TypeError):
@@ -346,7 +346,7 @@ def _saved_episodes(out: Path) -> int:
 
 
 @contextlib.contextmanager
-def _signals_held():
+def signals_held():
     """Ctrl-C, a closed terminal (SIGHUP) or a kill (SIGTERM) during a save take effect
     after it: lerobot's save is not atomic, and half of one would break the dataset."""
     if threading.current_thread() is not threading.main_thread():
@@ -409,7 +409,7 @@ def _collect(scenario, task, summary, device, out, max_attempts, progress):
             seed = summary.next_seed
             result, frames = record_episode(scenario, seed, task, device)
             if result.success and frames:
-                with _signals_held():
+                with signals_held():
                     if dataset is None:
                         dataset = LeRobotDataset.resume(repo_id, root=out,
                                                         video_backend="pyav")

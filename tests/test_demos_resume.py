@@ -226,14 +226,14 @@ def test_a_resume_that_does_not_match_is_one_line_and_changes_nothing(
 def test_ctrl_c_during_a_save_takes_effect_after_it():
     """lerobot's save of an episode is not atomic: a signal that arrives during one is
     delivered when it is done, and the previous handlers are back."""
-    from forcerft_drake.demos import _signals_held
+    from forcerft_drake.demos import signals_held
 
     # Python's own Ctrl-C handler, whatever this process inherited or an earlier test left
     # (a process started with SIGINT ignored never raises KeyboardInterrupt).
     inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         saved = []
-        with pytest.raises(KeyboardInterrupt), _signals_held():
+        with pytest.raises(KeyboardInterrupt), signals_held():
             signal.raise_signal(signal.SIGINT)
             saved.append("episode")
         assert saved == ["episode"]
