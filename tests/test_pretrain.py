@@ -134,6 +134,23 @@ def test_resume_refuses_another_configuration(corpus, tmp_path, monkeypatch):
                           progress=False)
 
 
+
+def test_a_checkpoint_from_before_a_config_field_still_resumes(corpus, tmp_path, monkeypatch):
+    """A run written before yaw_weight existed trained without the dense yaw loss; its
+    checkpoint lacks the field, and resuming it with the default config goes on."""
+    _killed_after_first_checkpoint(corpus, tmp_path / "run", monkeypatch)
+    (state_file,) = (tmp_path / "run").rglob(pretrain.STATE_FILE)
+    state = torch.load(state_file, weights_only=False)
+    del state["settings"]["config"]["yaw_weight"]
+    torch.save(state, state_file)
+    yaw = PretrainConfig(**{**CONFIG.__dict__, "yaw_weight": 1.0})
+    with pytest.raises(Exception, match="different configuration"):  # it had no yaw loss
+        pretrain_backbone(corpus, tmp_path / "run", yaw, geometry=TINY, resume=True,
+                          progress=False)
+    report = pretrain_backbone(corpus, tmp_path / "run", CONFIG, geometry=TINY, resume=True,
+                               progress=False, log=lambda m: None)
+    assert report["held_out"]
+
 def test_bad_input_is_one_line_and_writes_nothing(corpus, tmp_path, capsys):
     cases = [
         ["--corpus", str(tmp_path / "missing"), "--out", str(tmp_path / "o1")],

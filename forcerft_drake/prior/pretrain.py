@@ -322,7 +322,7 @@ def keypoint_loss(probe: BackboneProbe, logits: Tensor, offsets: Tensor, uv: Ten
     return ((ce + l1) * valid).sum() / valid.sum().clamp(min=1)
 
 
-FIXTURE_AT_WRIST = 2  # index of ("fixture", "wrist") in corpus.KEYPOINTS
+FIXTURE_AT_WRIST = 2  # index of ("fixture", "wrist") in corpus.KEYPOINTS (a test checks)
 
 
 def yaw_loss(probe: BackboneProbe, yaw: Tensor, uv: Tensor, visible: Tensor,
@@ -444,6 +444,16 @@ def _spread(errors: np.ndarray) -> dict:
 
 
 # -- the job ------------------------------------------------------------------------------
+def _with_defaults(saved: dict) -> dict:
+    """A checkpoint's settings with the PretrainConfig fields added since it was written
+    at their defaults, which reproduce the objective it was trained with (yaw_weight 0:
+    no dense yaw loss), so that such a run resumes."""
+    defaults = asdict(PretrainConfig())
+    config = {**{k: v for k, v in defaults.items() if k not in saved["config"]},
+              **saved["config"]}
+    return {**saved, "config": config}
+
+
 def pretrain_backbone(corpus_dir: Path, out: Path, config: PretrainConfig,
                       geometry: dict | None = None, resume: bool = False,
                       progress: bool = True, log=print, init_from: Path | None = None
@@ -475,7 +485,7 @@ def pretrain_backbone(corpus_dir: Path, out: Path, config: PretrainConfig,
     untrained = out / TRAINING_DIR / "untrained_backbone"
     if checkpoint is not None:
         state = torch.load(checkpoint / STATE_FILE, weights_only=False)
-        if state["settings"] != settings:
+        if _with_defaults(state["settings"]) != settings:
             raise ForceRFTError(f"{out}: --resume with a different configuration, geometry "
                                 "or corpus")
     else:
