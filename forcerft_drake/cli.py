@@ -173,7 +173,7 @@ def cmd_draw(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    from forcerft_drake.evaluation import evaluate
+    from forcerft_drake.evaluation import evaluate, progress_path
     from forcerft_drake.outputs import fresh_file, write_atomic
 
     scenario = _scenario(args, {"controller": args.controller,
@@ -184,6 +184,12 @@ def cmd_evaluate(args) -> int:
                                 "evaluation.jobs": args.jobs})
     _preflight(scenario)
     out = fresh_file(Path(args.out))
+    progress = progress_path(out)
+    if args.resume and not progress.is_file():
+        raise ForceRFTError(f"--resume: no interrupted evaluation for {out} ({progress})")
+    if not args.resume and progress.exists():
+        raise ForceRFTError(f"an interrupted evaluation for {out} is in {progress}: --resume "
+                            "continues it (or remove it)")
     records = None
     if args.records is not None:
         from forcerft_drake.outputs import fresh_directory
@@ -191,9 +197,17 @@ def cmd_evaluate(args) -> int:
 
         if scenario.controller not in PRIOR_CONTROLLERS:
             raise ForceRFTError("--records: episode records need a prior controller")
-        records = fresh_directory(Path(args.records))
-    report = evaluate(scenario, quiet=args.quiet, records=records)
+        records = (Path(args.records) if args.resume and Path(args.records).is_dir()
+                   else fresh_directory(Path(args.records)))
+    try:
+        report = evaluate(scenario, quiet=args.quiet, records=records, progress=progress,
+                          resume=args.resume)
+    except KeyboardInterrupt:
+        print(f"forcerft: interrupted; the episodes finished are in {progress}, and the same "
+              "command with --resume continues", file=sys.stderr)
+        return 130
     write_atomic(out, json.dumps(report, indent=2))
+    progress.unlink()
     print(f"{scenario.task} / {report['controller']}: {report['successes']}/"
           f"{report['episodes']} successes; wrote {out}")
     return 0
@@ -552,6 +566,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", required=True, help="output JSON file, must not exist")
     ev.add_argument("--records", metavar="DIR", help="write each episode's MCAP record "
                     "into DIR (new or empty; prior controllers)")
+    ev.add_argument("--resume", action="store_true", help="continue an interrupted "
+                    "evaluation (its finished episodes are in OUT.part)")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
     ev.set_defaults(func=cmd_evaluate)
 

@@ -118,7 +118,7 @@ class CorrectionCollection:
     first_seed: int
     segments: dict = field(default_factory=dict)  # seed run -> segments kept
     frames: int = 0
-    prior_successes: int = 0
+    assisted_successes: int = 0  # runs that ended a success, takeovers included
     wall_time: float = 0.0
 
     @property
@@ -280,7 +280,7 @@ def _collect(scenario, task, summary: CorrectionCollection, out: Path, progress)
                     dataset.finalize()
             summary.segments[str(seed)] = len(segments)
             summary.frames += sum(len(segment) for segment in segments)
-            summary.prior_successes += int(result.success)
+            summary.assisted_successes += int(result.success)
             summary.wall_time = previous_wall + time.perf_counter() - start
             summary.save(out)
         if progress is not None:

@@ -159,3 +159,44 @@ def test_evaluate_writes_records_on_request(monkeypatch, tmp_path, capsys):
     assert cli.main(["evaluate", plug, "--controller", "expert", "--out",
                      str(tmp_path / "x.json"), "--records", str(tmp_path / "r2")]) == 2
     assert "need a prior controller" in capsys.readouterr().err
+
+
+def test_an_interrupted_evaluation_resumes_with_its_finished_episodes(monkeypatch, tmp_path,
+                                                                      capsys):
+    """R29's 30 trials take up to an hour here: each finished episode is kept in OUT.part,
+    a kill loses at most the one running, and --resume runs only the rest."""
+    from forcerft_drake import evaluation
+
+    ran, stop_at = [], {"seed": 2002}
+
+    def fake_episode(args):
+        _, seed, _, _ = args
+        if seed == stop_at["seed"]:
+            raise KeyboardInterrupt
+        ran.append(seed)
+        return {"seed": seed, "success": seed % 2 == 0, "protective_stop": False,
+                "timed_out": seed % 2 == 1}
+
+    monkeypatch.setattr(evaluation, "_episode", fake_episode)
+    path = tmp_path / "s.yaml"
+    path.write_text("task: plug_insertion\nevaluation:\n  episodes: 4\n  first_seed: 2000\n")
+    out = tmp_path / "e.json"
+    assert cli.main(["evaluate", str(path), "--out", str(out), "--quiet"]) == 130
+    part = evaluation.progress_path(out)
+    assert not out.exists() and len(part.read_text().splitlines()) == 3  # header + 2
+    with part.open("a") as handle:
+        handle.write('{"seed": 2002, "succ')  # the line a kill cut off
+    assert cli.main(["evaluate", str(path), "--out", str(out), "--quiet"]) == 2
+    assert "--resume continues it" in capsys.readouterr().err
+    assert cli.main(["evaluate", str(path), "--out", str(out), "--quiet", "--episodes",
+                     "5", "--resume"]) == 2  # other seeds
+    assert "other seeds" in capsys.readouterr().err
+    stop_at["seed"] = None
+    assert cli.main(["evaluate", str(path), "--out", str(out), "--quiet", "--jobs", "1",
+                     "--resume"]) == 0
+    assert ran == [2000, 2001, 2002, 2003] and not part.exists()
+    report = json.loads(out.read_text())
+    assert report["seeds"] == [2000, 2001, 2002, 2003] and report["successes"] == 2
+    assert cli.main(["evaluate", str(path), "--out", str(tmp_path / "f.json"), "--quiet",
+                     "--resume"]) == 2
+    assert "no interrupted evaluation" in capsys.readouterr().err
