@@ -76,9 +76,9 @@ def _preflight(scenario, devices: bool = True) -> None:
         load_checked_prior,
         load_scenario_actor,
     )
-    from forcerft_drake.tasks import make_task
+    from forcerft_drake.scenario import scenario_task
 
-    load_checked_prior(make_task(scenario.task), scenario.controller, scenario.station,
+    load_checked_prior(scenario_task(scenario), scenario.controller, scenario.station,
                        scenario.prior.checkpoint, scenario.prior.server)
     load_scenario_actor(scenario)
     if devices:
@@ -122,9 +122,9 @@ def cmd_run(args) -> int:
           f"{seed})", file=sys.stderr)
     from tqdm import tqdm
 
-    from forcerft_drake.tasks import make_task
+    from forcerft_drake.scenario import scenario_task
 
-    task = make_task(scenario.task)
+    task = scenario_task(scenario)
     with tqdm(total=task.time_limit, unit="sim s", disable=args.quiet,
               bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}]") as bar:
         def progress(t):

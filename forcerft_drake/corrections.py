@@ -191,9 +191,9 @@ def collect_corrections(scenario, demos: Path | None, out: Path, runs: int | Non
     interrupted collection at ``out``; ``runs`` may then raise its target."""
     from forcerft_drake.episode import load_checked_prior
     from forcerft_drake.outputs import content_hash
-    from forcerft_drake.tasks import make_task
+    from forcerft_drake.scenario import scenario_task
 
-    task = make_task(scenario.task)
+    task = scenario_task(scenario)
     _check_scenario(scenario, task)
     if runs is not None and runs < 1:
         raise ForceRFTError("--runs must be at least 1")

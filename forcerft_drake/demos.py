@@ -191,6 +191,9 @@ class DemoCollection:
     first_seed: int = 0
     fixture_error: float | None = None
     station: dict = field(default_factory=dict)
+    # Where the plug expert turns (scenario key expert.turn_at); None for a human or a task
+    # whose expert does not turn.
+    turn_at: str | None = None
     already_complete: bool = False  # a --resume that found nothing to do (not recorded)
 
     @property
@@ -239,9 +242,9 @@ def collect_demos(scenario, episodes: int | None, out: Path, first_seed: int | N
     ``fixture_error`` (m, 1 sigma per axis) replaces the insertion expert's fixture
     perception error (issue 2: 2.5 mm) for the demonstrator only: the scenes of each seed
     stay the same, and evaluations keep the task's own error (docs/prior.md)."""
-    from forcerft_drake.tasks import make_task
+    from forcerft_drake.scenario import scenario_task
 
-    task = make_task(scenario.task)
+    task = scenario_task(scenario)
     who = demonstrator(scenario)
     task_fixture_error = getattr(task, "fixture_error", None) if who == EXPERT else None
     if fixture_error is not None and who != EXPERT:
@@ -263,7 +266,8 @@ def collect_demos(scenario, episodes: int | None, out: Path, first_seed: int | N
         task.name, task.instruction, episodes or DEFAULT_EPISODES, demonstrator=who,
         first_seed=0 if first_seed is None else first_seed,
         fixture_error=getattr(task, "fixture_error", None) if who == EXPERT else None,
-        station=_station_record(config))
+        station=_station_record(config),
+        turn_at=getattr(task, "turn_at", None) if who == EXPERT else None)
     if resume:
         summary = _resumable(out, wanted, episodes, first_seed, task_fixture_error)
         if summary.already_complete:
@@ -309,7 +313,9 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
             saved.get("demonstrator", EXPERT), dict(saved.get("plant_success", {})),
             int(saved.get("frames", 0)), float(saved.get("wall_time", 0.0)), recorded_first,
             saved.get("fixture_error", task_fixture_error),
-            {"kind": "sim", **saved["station"]})
+            {"kind": "sim", **saved["station"]},
+            # Before the key existed, every plug expert turned over the socket.
+            saved.get("turn_at", wanted.turn_at and "hover"))
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise ForceRFTError(f"{path}: not a collect-demos progress file ({error})") from None
     if episodes is not None:
@@ -317,9 +323,10 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
     if summary.complete:
         summary.already_complete = True
         return summary
-    for name, now in (("task", wanted.task), ("demonstrator", wanted.demonstrator),
-                      ("fixture error", wanted.fixture_error)):
-        then = getattr(summary, name.replace(" ", "_"))
+    for name, attribute in (("task", "task"), ("demonstrator", "demonstrator"),
+                            ("fixture error", "fixture_error"),
+                            ("expert.turn_at", "turn_at")):
+        then, now = getattr(summary, attribute), getattr(wanted, attribute)
         if then != now:
             raise ForceRFTError(f"--resume: {out} was collected with {name} {then}, "
                                 f"not {now}; nothing changed")

@@ -175,9 +175,9 @@ def check_station_devices(scenario) -> None:
     config = scenario.station
     if getattr(config, "kind", "sim") != "hardware" or config.loopback:
         return
-    from forcerft_drake.tasks import make_task
+    from forcerft_drake.scenario import scenario_task
 
-    task = make_task(scenario.task)
+    task = scenario_task(scenario)
     station = make_station(scenario, task, task.sample_initial_state(scenario.seed))
     try:
         station.connect()
@@ -333,9 +333,9 @@ def build_episode(scenario, seed: int, *, task: Task | None = None,
         ForceRFTController,
         TeleopController,
     )
-    from forcerft_drake.tasks import make_task
+    from forcerft_drake.scenario import scenario_task
 
-    task = task or make_task(scenario.task)
+    task = task or scenario_task(scenario)
     init = init or task.sample_initial_state(seed)
     config = scenario.station
     kind = scenario.controller

@@ -261,9 +261,9 @@ def simulated_runner(scenario):
     """Episodes of ``scenario`` (the force prior, its station, limits and operator) with the
     learner's current residual actor, an MCAP record each (R30)."""
     from forcerft_drake.episode import Actor, run_episode
-    from forcerft_drake.tasks import make_task
+    from forcerft_drake.scenario import scenario_task
 
-    task = make_task(scenario.task)
+    task = scenario_task(scenario)
 
     def run(seed, actor_weights, record_path, input_mask):
         result, _ = run_episode(scenario, seed, task=task, record_path=record_path,

@@ -18,6 +18,8 @@ default. Sections:
 - ``operator``: none | scripted (the task's corrective operator, R30) | spacemouse |
   keyboard, behind the HumanArbiter (R11), with the teleoperation speeds;
 - ``limits``: the SafetyFilter's limits (R4);
+- ``expert``: how the scripted expert demonstrates (plug insertion: where it turns the plug,
+  ``turn_at: hover | start``);
 - ``online``: the online run (R30): variant, budget, seeds, checkpoint cadence;
 - ``evaluation``: episodes and first seed of ``forcerft evaluate`` (R29).
 
@@ -105,6 +107,15 @@ class OperatorSection:
 
 
 @dataclass
+class ExpertSection:
+    """``expert``: the scripted expert's strategy, for demonstrations and its evaluations."""
+
+    # Plug insertion: turn the plug to the opening's yaw over the socket (hover) or in place
+    # at the initial pose before any translation (start); tasks/insertion.py, TURN_AT.
+    turn_at: str = "hover"
+
+
+@dataclass
 class OnlineSection:
     """``online``: the fields of ``online.OnlineConfig`` but the task (a test keeps them
     equal)."""
@@ -136,6 +147,7 @@ class Scenario:
     actor: ActorSection = field(default_factory=ActorSection)
     operator: OperatorSection = field(default_factory=OperatorSection)
     limits: SafetyLimits = field(default_factory=SafetyLimits)
+    expert: ExpertSection = field(default_factory=ExpertSection)
     online: OnlineSection = field(default_factory=OnlineSection)
     evaluation: EvaluationSection = field(default_factory=EvaluationSection)
 
@@ -263,6 +275,16 @@ def default_scenario(task: str, operator: bool = False) -> Path:
     return DIAGRAMS / f"{task}{'_operator' if operator else ''}.yaml"
 
 
+def scenario_task(scenario):
+    """The scenario's task, its expert set up as the ``expert`` section says."""
+    from forcerft_drake.tasks import make_task
+
+    task = make_task(scenario.task)
+    if hasattr(task, "turn_at"):
+        task.turn_at = scenario.expert.turn_at
+    return task
+
+
 # -- validation -----------------------------------------------------------------------------
 def _one_of(key: str, value, choices) -> None:
     if value not in choices:
@@ -283,6 +305,12 @@ def validate(s: Scenario) -> None:
         raise ForceRFTError("task: required (one of " + ", ".join(sorted(TASKS)) + ")")
     _one_of("task", s.task, sorted(TASKS))
     _one_of("controller", s.controller, ALL_CONTROLLERS)
+    from forcerft_drake.tasks.insertion import TURN_AT
+
+    _one_of("expert.turn_at", s.expert.turn_at, TURN_AT)
+    if s.expert.turn_at != "hover" and s.task != "plug_insertion":
+        raise ForceRFTError(f"expert.turn_at: only plug insertion's expert turns the held "
+                            f"object, not {s.task}'s")
     station = s.station
     _one_of("station.kind", station.kind, STATION_KINDS)
     if station.kind == "hardware":

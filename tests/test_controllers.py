@@ -120,3 +120,52 @@ def test_the_plug_expert_turns_to_the_opening_over_the_socket_in_small_steps():
     assert abs(error) < np.deg2rad(0.5)
     hover = controller.obj_from_tcp(s)
     assert np.linalg.norm(hover[:2] - controller.goal_xy) < 0.002  # turned over the opening
+
+
+def test_the_plug_expert_with_turn_at_start_turns_in_place_before_it_moves():
+    """``expert.turn_at: start`` (tasks/insertion.py, TURN_AT): the expert turns the plug to
+    the opening's yaw at the initial pose, at most ALIGN_STEP a decision and without
+    translating, then approaches with that yaw and descends without a hover turn. Fails on
+    the hover expert, which translates first."""
+    from forcerft_drake.actions import wrap_angle
+    from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
+    from forcerft_drake.tasks.insertion import ALIGN_STEP
+
+    task = make_task("plug_insertion")
+    task.turn_at = "start"
+    seed = next(k for k in range(100) if abs(wrap_angle(
+        task.sample_initial_state(k).tcp_pose[5]
+        - task.sample_initial_state(k).params["perceived"]["fixture"][3])) > 0.3)
+    init = task.sample_initial_state(seed)
+    controller = task.make_controller("expert", init)
+    s = np.array([*init.tcp_pose, init.gripper_width])
+    turns, moves, memory = {"turn": [], "approach": []}, {"turn": [], "approach": []}, {}
+    for k in range(120):
+        phase = memory.get("phase", "turn")
+        target, _ = controller.decide(0.1 * k, s, np.zeros(6), memory, None)
+        new = np.array([*pose_to_vector(target), s[6]])
+        turns[phase].append(abs(wrap_angle(new[5] - s[5])))
+        moves[phase].append(np.linalg.norm(new[:3] - s[:3]))
+        s = new
+        if memory["phase"] == "descend":
+            break
+    assert memory["phase"] == "descend"
+    assert len(turns["turn"]) >= 6 and max(turns["turn"]) <= ALIGN_STEP + 1e-9
+    assert max(moves["turn"]) < 1e-9  # in place
+    assert max(turns["approach"]) < 0.03  # the turn is done before the approach
+    yaw = vector_to_pose(s[:6]).rotation().ToRollPitchYaw().yaw_angle()
+    error = wrap_angle(4 * (yaw - init.params["perceived"]["fixture"][3])) / 4
+    assert abs(error) < np.deg2rad(0.5)
+
+
+def test_expert_turn_at_is_checked_and_reaches_the_task(tmp_path):
+    from forcerft_drake.errors import ForceRFTError
+    from forcerft_drake.scenario import load_scenario, scenario_task
+
+    scenario = load_scenario("diagrams/plug_insertion.yaml", {"expert.turn_at": "start"})
+    assert scenario_task(scenario).turn_at == "start"
+    assert scenario_task(load_scenario("diagrams/plug_insertion.yaml")).turn_at == "hover"
+    with pytest.raises(ForceRFTError, match="expert.turn_at: 'above' is not one of"):
+        load_scenario("diagrams/plug_insertion.yaml", {"expert.turn_at": "above"})
+    with pytest.raises(ForceRFTError, match="only plug insertion"):
+        load_scenario("diagrams/ring_on_peg.yaml", {"expert.turn_at": "start"})

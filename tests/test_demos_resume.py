@@ -198,6 +198,15 @@ def test_a_resume_that_does_not_match_is_one_line_and_changes_nothing(
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "fixture error 0.001, not 0.0025" in err
     assert _snapshot(out) == before
+    # So is where the plug expert turns; a file from before the key turned over the socket.
+    progress.update(fixture_error=0.0025)
+    progress.pop("turn_at", None)
+    (out / "forcerft_demos.json").write_text(json.dumps(progress))
+    before = _snapshot(out)
+    assert main([*base, "--task", "plug_insertion", "--set", "expert.turn_at=start"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "expert.turn_at hover, not start" in err
+    assert _snapshot(out) == before
 
     # Without --resume an existing collection stays an error; --resume needs one.
     assert main([*CLI, "--out", str(out)]) == 2

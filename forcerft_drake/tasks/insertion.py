@@ -31,6 +31,11 @@ MIN_TURN_STEP = 0.05
 ALIGN_STEP = 0.05  # rad per decision
 ALIGNED = np.deg2rad(0.5)
 ALIGN_TIMEOUT = 3.0  # s: the station's rotational lag never holds the descent back longer
+# Where the plug's turn happens: "hover" (above) or "start": in place at the initial pose,
+# before any translation. A prior sees its own states there exactly as the demonstrations
+# did (the initial-state distribution), where the hover point is reached on the prior's own,
+# off-demonstration approach; docs/prior.md, "Session 24".
+TURN_AT = ("hover", "start")
 DESCENT_STEP = 0.002  # m per decision near contact (2 cm/s)
 CONTACT_FORCE = 4.0  # N of +z reaction that means "touching"
 SEARCH_PRESS = (2.5, 7.0)  # N band the spiral search keeps the press force in
@@ -92,7 +97,7 @@ class InsertionController(ScriptedController):
     """
 
     def __init__(self, init, use_force: bool, symmetry: int, release_width: float = 0.075,
-                 settle_time: float = 3.0):
+                 settle_time: float = 3.0, turn_at: str = "hover"):
         super().__init__(init)
         self.use_force = use_force
         perceived = init.params["perceived"]
@@ -102,6 +107,9 @@ class InsertionController(ScriptedController):
         self.entry_z = fixture[2]
         self.goal_z = init.params["goal_depth_z"] + fixture[2] - init.params["entry_z"]
         self.yaw = self._closest_yaw(fixture[3], init.tcp_pose[5], symmetry)
+        if turn_at not in TURN_AT:
+            raise ValueError(f"turn_at {turn_at!r} is not one of {', '.join(TURN_AT)}")
+        self.turn_at = turn_at
         self.approach_yaw = init.tcp_pose[5]  # held until it hovers over the socket
         self.release_width = release_width
         self.settle_time = settle_time
@@ -142,11 +150,24 @@ class InsertionController(ScriptedController):
         return RigidTransform(partial @ R_now, p + d)
 
     def decide(self, t, s, w, memory, context):
-        phase = memory.setdefault("phase", "approach")
+        turns_first = self.turn_at == "start" and self.yaw != self.approach_yaw
+        phase = memory.setdefault("phase", "turn" if turns_first else "approach")
         obj = self.obj_from_tcp(s)
         fz = w[2]
         closed = self.init.gripper_command
         hover = np.array([*self.goal_xy, self.entry_z + APPROACH_HEIGHT])
+        if phase == "turn":
+            memory.setdefault("t_phase", t)
+            at = memory.setdefault("turn_xyz", [float(v) for v in s[:3]])
+            goal = self.tcp_for(hover).rotation()
+            R_now = vector_to_pose(s[:6]).rotation()
+            turn = (goal @ R_now.inverse()).ToAngleAxis()
+            if turn.angle() < ALIGNED or t - memory["t_phase"] > ALIGN_TIMEOUT:
+                self.approach_yaw = self.yaw
+                memory["phase"] = "approach"
+                return RigidTransform(goal, at), closed
+            step = RotationMatrix(AngleAxis(min(ALIGN_STEP, turn.angle()), turn.axis()))
+            return RigidTransform(step @ R_now, at), closed
         if phase == "approach":
             target = self._toward(s, self.tcp_for(hover, self.approach_yaw), MAX_STEP)
             if np.linalg.norm(obj - hover) < 0.002:

@@ -44,6 +44,8 @@ class PlugInsertion(Task):
     # collect-demos --fixture-error sets it for the demonstrator only.
     fixture_error = FIXTURE_ERROR
     held_object = "plug"
+    # Where the expert turns the plug to the opening's yaw (insertion.TURN_AT).
+    turn_at = "hover"
 
     def sample_initial_state(self, seed: int) -> InitialState:
         rng = np.random.default_rng(seed)
@@ -109,4 +111,5 @@ class PlugInsertion(Task):
     def make_controller(self, kind: str, init: InitialState):
         if kind == "idle":
             return IdleController(init)
-        return InsertionController(init, use_force=(kind == "expert"), symmetry=4)
+        return InsertionController(init, use_force=(kind == "expert"), symmetry=4,
+                                   turn_at=self.turn_at)
