@@ -33,6 +33,9 @@ limits:                       # the SafetyFilter (R4)
   cone_angle: 0.45            # rad between the tool axis and straight down
   max_translation_step: 0.03  # m per decision (0.3 m/s at 10 Hz)
   max_rotation_step: 0.2      # rad per decision
+expert:                       # the scripted expert (collect-demos, --controller expert)
+  turn_at: hover              # where it turns the plug to the opening's yaw: hover (over the
+                              #   socket) | start (in place at the start pose, before moving)
 online:                       # forcerft online (R30)
   variant: forcerft           # forcerft | residual-imitation | no-dw | no-wrist
   budget_minutes: 30.0        # simulated minutes of data collection

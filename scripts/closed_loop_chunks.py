@@ -2,7 +2,8 @@
 diagnosis behind docs/prior.md's "Session 24" (issue 10).
 
     .venv/bin/python scripts/closed_loop_chunks.py diagrams/plug_insertion.yaml \
-        --seeds 1000 1002 [--prior DIR] [--every 2] [--out F.json]
+        --seeds 1000 1002 [--prior DIR] [--controller force_prior|smolvla_sft] [--every 2] \
+        [--out F.json]
 
 Runs each seed's episode with the scenario's prior and, at every chunk the prior computes,
 prints the held object's state in the fixture's frame at the request (height above the
@@ -87,10 +88,14 @@ def main() -> None:
     parser.add_argument("scenario", help="a plug-insertion scenario YAML")
     parser.add_argument("--seeds", type=int, nargs="+", required=True)
     parser.add_argument("--prior", help="prior checkpoint (default: the scenario's)")
+    parser.add_argument("--controller", choices=("force_prior", "smolvla_sft"),
+                        help="which prior (default: the scenario's controller)")
     parser.add_argument("--every", type=int, default=2, help="print every N-th chunk")
     parser.add_argument("--out", help="write every chunk's numbers to this JSON file")
     args = parser.parse_args()
-    overrides = {"prior.checkpoint": args.prior} if args.prior else None
+    overrides = {"prior.checkpoint": args.prior} if args.prior else {}
+    if args.controller:
+        overrides["controller"] = args.controller
     scenario = load_scenario(args.scenario, overrides)
     if scenario.task != "plug_insertion":
         raise SystemExit(f"error: {args.scenario} is a {scenario.task} scenario; this "
