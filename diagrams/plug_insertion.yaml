@@ -36,6 +36,8 @@ limits:                       # the SafetyFilter (R4)
 expert:                       # the scripted expert (collect-demos, --controller expert)
   turn_at: hover              # where it turns the plug to the opening's yaw: hover (over the
                               #   socket) | start (in place at the start pose, before moving)
+  skip_turn: 0.0              # probability per seed that it skips the hover turn, touches the
+                              #   socket top misaligned, lifts 3 mm and turns there
 online:                       # forcerft online (R30)
   variant: forcerft           # forcerft | residual-imitation | no-dw | no-wrist
   budget_minutes: 30.0        # simulated minutes of data collection

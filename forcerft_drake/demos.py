@@ -194,6 +194,7 @@ class DemoCollection:
     # Where the plug expert turns (scenario key expert.turn_at); None for a human or a task
     # whose expert does not turn.
     turn_at: str | None = None
+    skip_turn: float | None = None  # expert.skip_turn, likewise
     already_complete: bool = False  # a --resume that found nothing to do (not recorded)
 
     @property
@@ -267,7 +268,8 @@ def collect_demos(scenario, episodes: int | None, out: Path, first_seed: int | N
         first_seed=0 if first_seed is None else first_seed,
         fixture_error=getattr(task, "fixture_error", None) if who == EXPERT else None,
         station=_station_record(config),
-        turn_at=getattr(task, "turn_at", None) if who == EXPERT else None)
+        turn_at=getattr(task, "turn_at", None) if who == EXPERT else None,
+        skip_turn=getattr(task, "skip_turn", None) if who == EXPERT else None)
     if resume:
         summary = _resumable(out, wanted, episodes, first_seed, task_fixture_error)
         if summary.already_complete:
@@ -315,7 +317,8 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
             saved.get("fixture_error", task_fixture_error),
             {"kind": "sim", **saved["station"]},
             # Before the key existed, every plug expert turned over the socket.
-            saved.get("turn_at", wanted.turn_at and "hover"))
+            saved.get("turn_at", wanted.turn_at and "hover"),
+            saved.get("skip_turn", None if wanted.skip_turn is None else 0.0))
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise ForceRFTError(f"{path}: not a collect-demos progress file ({error})") from None
     if episodes is not None:
@@ -325,7 +328,8 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
         return summary
     for name, attribute in (("task", "task"), ("demonstrator", "demonstrator"),
                             ("fixture error", "fixture_error"),
-                            ("expert.turn_at", "turn_at")):
+                            ("expert.turn_at", "turn_at"),
+                            ("expert.skip_turn", "skip_turn")):
         then, now = getattr(summary, attribute), getattr(wanted, attribute)
         if then != now:
             raise ForceRFTError(f"--resume: {out} was collected with {name} {then}, "

@@ -19,7 +19,8 @@ default. Sections:
   keyboard, behind the HumanArbiter (R11), with the teleoperation speeds;
 - ``limits``: the SafetyFilter's limits (R4);
 - ``expert``: how the scripted expert demonstrates (plug insertion: where it turns the plug,
-  ``turn_at: hover | start``);
+  ``turn_at: hover | start``, and ``skip_turn``, the probability that it skips the hover
+  turn and recovers from the socket top);
 - ``online``: the online run (R30): variant, budget, seeds, checkpoint cadence;
 - ``evaluation``: episodes and first seed of ``forcerft evaluate`` (R29).
 
@@ -113,6 +114,9 @@ class ExpertSection:
     # Plug insertion: turn the plug to the opening's yaw over the socket (hover) or in place
     # at the initial pose before any translation (start); tasks/insertion.py, TURN_AT.
     turn_at: str = "hover"
+    # Plug insertion: the probability per episode that the expert skips its hover turn,
+    # touches the socket top misaligned and recovers there (tasks/insertion.py, LIFT).
+    skip_turn: float = 0.0
 
 
 @dataclass
@@ -282,6 +286,7 @@ def scenario_task(scenario):
     task = make_task(scenario.task)
     if hasattr(task, "turn_at"):
         task.turn_at = scenario.expert.turn_at
+        task.skip_turn = scenario.expert.skip_turn
     return task
 
 
@@ -311,6 +316,11 @@ def validate(s: Scenario) -> None:
     if s.expert.turn_at != "hover" and s.task != "plug_insertion":
         raise ForceRFTError(f"expert.turn_at: only plug insertion's expert turns the held "
                             f"object, not {s.task}'s")
+    if not 0.0 <= s.expert.skip_turn <= 1.0:
+        raise ForceRFTError(f"expert.skip_turn: must be in [0, 1], got {s.expert.skip_turn}")
+    if s.expert.skip_turn > 0 and (s.task != "plug_insertion" or s.expert.turn_at != "hover"):
+        raise ForceRFTError("expert.skip_turn: only plug insertion's hover turn can be "
+                            "skipped (expert.turn_at: hover)")
     station = s.station
     _one_of("station.kind", station.kind, STATION_KINDS)
     if station.kind == "hardware":

@@ -169,3 +169,61 @@ def test_expert_turn_at_is_checked_and_reaches_the_task(tmp_path):
         load_scenario("diagrams/plug_insertion.yaml", {"expert.turn_at": "above"})
     with pytest.raises(ForceRFTError, match="only plug insertion"):
         load_scenario("diagrams/ring_on_peg.yaml", {"expert.turn_at": "start"})
+
+
+def test_the_plug_expert_that_skips_its_turn_recovers_from_the_socket_top():
+    """``expert.skip_turn`` (tasks/insertion.py, LIFT): an expert that skips the hover turn
+    descends with its approach yaw until it feels the socket top, lifts by LIFT and turns
+    there in place to the opening's yaw, then descends aligned: the demonstrations then
+    hold the state the priors fail in (misaligned on the socket top, docs/prior.md
+    "Session 24") with a turn label. The draw is per seed and reproducible."""
+    from forcerft_drake.actions import wrap_angle
+    from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
+    from forcerft_drake.tasks.insertion import ALIGN_STEP, LIFT
+
+    task = make_task("plug_insertion")
+    task.skip_turn = 1.0
+    seed = next(k for k in range(100) if abs(wrap_angle(
+        task.sample_initial_state(k).tcp_pose[5]
+        - task.sample_initial_state(k).params["perceived"]["fixture"][3])) > 0.3)
+    init = task.sample_initial_state(seed)
+    controller = task.make_controller("expert", init)
+    assert controller.skip_turn
+    s = np.array([*init.tcp_pose, init.gripper_width])
+    phases, memory = [], {}
+    touch_z = None
+    for k in range(400):
+        obj = controller.obj_from_tcp(s)
+        fz = 10.0 if obj[2] <= init.params["perceived"]["fixture"][2] else 0.0
+        target, _ = controller.decide(0.1 * k, s, np.array([0, 0, fz, 0, 0, 0.0]), memory, None)
+        new = np.array([*pose_to_vector(target), s[6]])
+        phase = memory["phase"]
+        if phase == "realign":
+            touch_z = touch_z or memory["z_hold"] - LIFT
+            assert abs(wrap_angle(new[5] - s[5])) <= ALIGN_STEP + 1e-9
+        phases.append(phase)
+        s = new
+        if phase == "descend" and "realign" in phases:
+            break
+    assert "align" not in phases and phases.count("realign") >= 6
+    first = phases.index("realign")
+    assert "descend" in phases[:first]  # went down misaligned first
+    yaw = vector_to_pose(s[:6]).rotation().ToRollPitchYaw().yaw_angle()
+    error = wrap_angle(4 * (yaw - init.params["perceived"]["fixture"][3])) / 4
+    assert abs(error) < np.deg2rad(0.5)
+    assert abs(controller.obj_from_tcp(s)[2] - (touch_z + LIFT)) < 1e-6  # turned lifted
+    # The skip is drawn per seed: the default expert never skips.
+    assert not make_task("plug_insertion").make_controller("expert", init).skip_turn
+
+
+def test_expert_skip_turn_is_checked():
+    from forcerft_drake.errors import ForceRFTError
+    from forcerft_drake.scenario import load_scenario, scenario_task
+
+    scenario = load_scenario("diagrams/plug_insertion.yaml", {"expert.skip_turn": 0.5})
+    assert scenario_task(scenario).skip_turn == 0.5
+    with pytest.raises(ForceRFTError, match=r"expert.skip_turn: must be in \[0, 1\]"):
+        load_scenario("diagrams/plug_insertion.yaml", {"expert.skip_turn": 1.5})
+    with pytest.raises(ForceRFTError, match="expert.turn_at: hover"):
+        load_scenario("diagrams/plug_insertion.yaml",
+                      {"expert.skip_turn": 0.5, "expert.turn_at": "start"})

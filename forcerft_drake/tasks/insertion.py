@@ -36,6 +36,11 @@ ALIGN_TIMEOUT = 3.0  # s: the station's rotational lag never holds the descent b
 # did (the initial-state distribution), where the hover point is reached on the prior's own,
 # off-demonstration approach; docs/prior.md, "Session 24".
 TURN_AT = ("hover", "start")
+# With ``skip_turn`` the expert skips the hover turn, descends misaligned until it touches
+# the socket top (where the priors fail, docs/prior.md "Session 24"), lifts by LIFT and
+# turns there in place, then descends again: demonstrations of the recovery from that state
+# (noise injected into the demonstrator, DART-style; the skipped turn is in the labels too).
+LIFT = 0.003  # m above the touch
 DESCENT_STEP = 0.002  # m per decision near contact (2 cm/s)
 CONTACT_FORCE = 4.0  # N of +z reaction that means "touching"
 SEARCH_PRESS = (2.5, 7.0)  # N band the spiral search keeps the press force in
@@ -97,7 +102,7 @@ class InsertionController(ScriptedController):
     """
 
     def __init__(self, init, use_force: bool, symmetry: int, release_width: float = 0.075,
-                 settle_time: float = 3.0, turn_at: str = "hover"):
+                 settle_time: float = 3.0, turn_at: str = "hover", skip_turn: bool = False):
         super().__init__(init)
         self.use_force = use_force
         perceived = init.params["perceived"]
@@ -110,6 +115,7 @@ class InsertionController(ScriptedController):
         if turn_at not in TURN_AT:
             raise ValueError(f"turn_at {turn_at!r} is not one of {', '.join(TURN_AT)}")
         self.turn_at = turn_at
+        self.skip_turn = skip_turn
         self.approach_yaw = init.tcp_pose[5]  # held until it hovers over the socket
         self.release_width = release_width
         self.settle_time = settle_time
@@ -173,8 +179,11 @@ class InsertionController(ScriptedController):
             if np.linalg.norm(obj - hover) < 0.002:
                 # A ring (symmetry 0) keeps its yaw, so it descends at once, as before.
                 aligned = self.yaw == self.approach_yaw
-                memory.update(phase="descend" if aligned else "align", z_cmd=float(hover[2]),
-                              t_phase=t)
+                skip = not aligned and self.skip_turn and self.use_force
+                memory.update(phase="descend" if aligned or skip else "align",
+                              z_cmd=float(hover[2]), t_phase=t)
+                if skip:
+                    memory["misaligned"] = True
             return target, closed
         if phase == "align":
             goal = self.tcp_for(hover)
@@ -189,9 +198,13 @@ class InsertionController(ScriptedController):
             z_cmd = memory["z_cmd"] - DESCENT_STEP
             floor = self.goal_z - 0.004
             memory["z_cmd"] = z_cmd = max(z_cmd, floor)
-            target = self.tcp_for([*self.goal_xy, z_cmd])
+            misaligned = memory.get("misaligned", False)
+            target = self.tcp_for([*self.goal_xy, z_cmd],
+                                  self.approach_yaw if misaligned else None)
             if self.use_force:
-                if obj[2] < self.entry_z - 0.004:
+                if misaligned and fz > CONTACT_FORCE:
+                    memory.update(phase="realign", t_phase=t, z_hold=float(obj[2]) + LIFT)
+                elif obj[2] < self.entry_z - 0.004:
                     memory.update(phase="insert", t_phase=t, xy=list(self.goal_xy),
                                   best_z=float(obj[2]), t_progress=t)
                 elif fz > CONTACT_FORCE:
@@ -200,6 +213,16 @@ class InsertionController(ScriptedController):
             elif t - memory["t_phase"] > self.settle_time:
                 memory.update(phase="release", t_phase=t)
             return target, closed
+        if phase == "realign":
+            goal = self.tcp_for([*self.goal_xy, memory["z_hold"]])
+            R_now = vector_to_pose(s[:6]).rotation()
+            turn = (goal.rotation() @ R_now.inverse()).ToAngleAxis()
+            if turn.angle() < ALIGNED or t - memory["t_phase"] > ALIGN_TIMEOUT:
+                memory.update(phase="descend", t_phase=t, misaligned=False,
+                              z_cmd=memory["z_hold"])
+                return goal, closed
+            step = RotationMatrix(AngleAxis(min(ALIGN_STEP, turn.angle()), turn.axis()))
+            return RigidTransform(step @ R_now, goal.translation()), closed
         if phase == "search":
             return self._search(t, obj, fz, memory), closed
         if phase == "insert":

@@ -46,6 +46,8 @@ class PlugInsertion(Task):
     held_object = "plug"
     # Where the expert turns the plug to the opening's yaw (insertion.TURN_AT).
     turn_at = "hover"
+    # Probability per episode that the expert skips the hover turn (insertion.LIFT).
+    skip_turn = 0.0
 
     def sample_initial_state(self, seed: int) -> InitialState:
         rng = np.random.default_rng(seed)
@@ -111,5 +113,7 @@ class PlugInsertion(Task):
     def make_controller(self, kind: str, init: InitialState):
         if kind == "idle":
             return IdleController(init)
+        # The draw depends on the seed alone, so a collection's episodes are reproducible.
+        skip = bool(np.random.default_rng([init.seed, 24]).random() < self.skip_turn)
         return InsertionController(init, use_force=(kind == "expert"), symmetry=4,
-                                   turn_at=self.turn_at)
+                                   turn_at=self.turn_at, skip_turn=skip)
