@@ -305,13 +305,12 @@ def _positive(key: str, value, minimum=0.0, strict=True) -> None:
 def validate(s: Scenario) -> None:
     """The checks beyond types: choices, ranges and what goes together."""
     from forcerft_drake.tasks import TASKS
+    from forcerft_drake.tasks.insertion import TURN_AT
 
     if not s.task:
         raise ForceRFTError("task: required (one of " + ", ".join(sorted(TASKS)) + ")")
     _one_of("task", s.task, sorted(TASKS))
     _one_of("controller", s.controller, ALL_CONTROLLERS)
-    from forcerft_drake.tasks.insertion import TURN_AT
-
     _one_of("expert.turn_at", s.expert.turn_at, TURN_AT)
     if s.expert.turn_at != "hover" and s.task != "plug_insertion":
         raise ForceRFTError(f"expert.turn_at: only plug insertion's expert turns the held "

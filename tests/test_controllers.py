@@ -37,6 +37,17 @@ def plug_at_rim_state(task, init, controller):
     return np.concatenate([pose_to_vector(X), [init.gripper_width]])
 
 
+def misaligned_start(task):
+    """The first seed's initial state whose tool yaw is > 0.3 rad off the opening's."""
+    from forcerft_drake.actions import wrap_angle
+
+    for k in range(100):
+        init = task.sample_initial_state(k)
+        if abs(wrap_angle(init.tcp_pose[5] - init.params["perceived"]["fixture"][3])) > 0.3:
+            return init
+    raise AssertionError("no misaligned start in seeds 0-99")
+
+
 @pytest.mark.parametrize("kind", ["expert", "nominal", "idle"])
 def test_outputs_start_at_the_initial_pose_and_grasp(kind):
     task = make_task("plug_insertion")
@@ -97,10 +108,7 @@ def test_the_plug_expert_turns_to_the_opening_over_the_socket_in_small_steps():
     from forcerft_drake.tasks.insertion import ALIGN_STEP
 
     task = make_task("plug_insertion")
-    seed = next(k for k in range(100) if abs(wrap_angle(
-        task.sample_initial_state(k).tcp_pose[5]
-        - task.sample_initial_state(k).params["perceived"]["fixture"][3])) > 0.3)
-    init = task.sample_initial_state(seed)
+    init = misaligned_start(task)
     controller = task.make_controller("expert", init)
     s = np.array([*init.tcp_pose, init.gripper_width])
     turns, memory = {"approach": [], "align": []}, {}
@@ -126,17 +134,15 @@ def test_the_plug_expert_with_turn_at_start_turns_in_place_before_it_moves():
     """``expert.turn_at: start`` (tasks/insertion.py, TURN_AT): the expert turns the plug to
     the opening's yaw at the initial pose, at most ALIGN_STEP a decision and without
     translating, then approaches with that yaw and descends without a hover turn. Fails on
-    the hover expert, which translates first."""
+    the hover expert, which translates first. The demonstrations (R7) then show the turn
+    from the initial-state distribution."""
     from forcerft_drake.actions import wrap_angle
     from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
     from forcerft_drake.tasks.insertion import ALIGN_STEP
 
     task = make_task("plug_insertion")
     task.turn_at = "start"
-    seed = next(k for k in range(100) if abs(wrap_angle(
-        task.sample_initial_state(k).tcp_pose[5]
-        - task.sample_initial_state(k).params["perceived"]["fixture"][3])) > 0.3)
-    init = task.sample_initial_state(seed)
+    init = misaligned_start(task)
     controller = task.make_controller("expert", init)
     s = np.array([*init.tcp_pose, init.gripper_width])
     turns, moves, memory = {"turn": [], "approach": []}, {"turn": [], "approach": []}, {}
@@ -174,7 +180,7 @@ def test_expert_turn_at_is_checked_and_reaches_the_task(tmp_path):
 def test_the_plug_expert_that_skips_its_turn_recovers_from_the_socket_top():
     """``expert.skip_turn`` (tasks/insertion.py, LIFT): an expert that skips the hover turn
     descends with its approach yaw until it feels the socket top, lifts by LIFT and turns
-    there in place to the opening's yaw, then descends aligned: the demonstrations then
+    there in place to the opening's yaw, then descends aligned: the demonstrations (R7) then
     hold the state the priors fail in (misaligned on the socket top, docs/prior.md
     "Session 24") with a turn label. The draw is per seed and reproducible."""
     from forcerft_drake.actions import wrap_angle
@@ -183,10 +189,7 @@ def test_the_plug_expert_that_skips_its_turn_recovers_from_the_socket_top():
 
     task = make_task("plug_insertion")
     task.skip_turn = 1.0
-    seed = next(k for k in range(100) if abs(wrap_angle(
-        task.sample_initial_state(k).tcp_pose[5]
-        - task.sample_initial_state(k).params["perceived"]["fixture"][3])) > 0.3)
-    init = task.sample_initial_state(seed)
+    init = misaligned_start(task)
     controller = task.make_controller("expert", init)
     assert controller.skip_turn
     s = np.array([*init.tcp_pose, init.gripper_width])

@@ -31,7 +31,8 @@ MIN_TURN_STEP = 0.05
 ALIGN_STEP = 0.05  # rad per decision
 ALIGNED = np.deg2rad(0.5)
 ALIGN_TIMEOUT = 3.0  # s: the station's rotational lag never holds the descent back longer
-# Where the plug's turn happens: "hover" (above) or "start": in place at the initial pose,
+# Where the plug's turn happens in the demonstrations (R7): "hover" (above) or "start": in
+# place at the initial pose,
 # before any translation. A prior sees its own states there exactly as the demonstrations
 # did (the initial-state distribution), where the hover point is reached on the prior's own,
 # off-demonstration approach; docs/prior.md, "Session 24".
@@ -155,30 +156,40 @@ class InsertionController(ScriptedController):
         partial = RotationMatrix(AngleAxis(fraction * angle, turn.axis()))
         return RigidTransform(partial @ R_now, p + d)
 
+    def _turn_in_place(self, t, s, goal: RigidTransform, memory) -> RigidTransform | None:
+        """One turn step toward ``goal``'s rotation at ``goal``'s position, at most
+        ALIGN_STEP; None once within ALIGNED or after ALIGN_TIMEOUT in the phase."""
+        R_now = vector_to_pose(s[:6]).rotation()
+        turn = (goal.rotation() @ R_now.inverse()).ToAngleAxis()
+        if turn.angle() < ALIGNED or t - memory["t_phase"] > ALIGN_TIMEOUT:
+            return None
+        step = RotationMatrix(AngleAxis(min(ALIGN_STEP, turn.angle()), turn.axis()))
+        return RigidTransform(step @ R_now, goal.translation())
+
     def decide(self, t, s, w, memory, context):
-        turns_first = self.turn_at == "start" and self.yaw != self.approach_yaw
-        phase = memory.setdefault("phase", "turn" if turns_first else "approach")
+        if "phase" not in memory:
+            turns_first = self.turn_at == "start" and self.yaw != self.approach_yaw
+            memory.update(phase="turn" if turns_first else "approach", t_phase=t,
+                          approach_yaw=self.approach_yaw)
+        phase = memory["phase"]
         obj = self.obj_from_tcp(s)
         fz = w[2]
         closed = self.init.gripper_command
         hover = np.array([*self.goal_xy, self.entry_z + APPROACH_HEIGHT])
         if phase == "turn":
-            memory.setdefault("t_phase", t)
             at = memory.setdefault("turn_xyz", [float(v) for v in s[:3]])
-            goal = self.tcp_for(hover).rotation()
-            R_now = vector_to_pose(s[:6]).rotation()
-            turn = (goal @ R_now.inverse()).ToAngleAxis()
-            if turn.angle() < ALIGNED or t - memory["t_phase"] > ALIGN_TIMEOUT:
-                self.approach_yaw = self.yaw
-                memory["phase"] = "approach"
-                return RigidTransform(goal, at), closed
-            step = RotationMatrix(AngleAxis(min(ALIGN_STEP, turn.angle()), turn.axis()))
-            return RigidTransform(step @ R_now, at), closed
+            goal = RigidTransform(self.tcp_for(hover).rotation(), at)
+            step = self._turn_in_place(t, s, goal, memory)
+            if step is not None:
+                return step, closed
+            memory.update(phase="approach", approach_yaw=self.yaw)
+            return goal, closed
+        approach_yaw = memory.get("approach_yaw", self.approach_yaw)
         if phase == "approach":
-            target = self._toward(s, self.tcp_for(hover, self.approach_yaw), MAX_STEP)
+            target = self._toward(s, self.tcp_for(hover, approach_yaw), MAX_STEP)
             if np.linalg.norm(obj - hover) < 0.002:
                 # A ring (symmetry 0) keeps its yaw, so it descends at once, as before.
-                aligned = self.yaw == self.approach_yaw
+                aligned = self.yaw == approach_yaw
                 skip = not aligned and self.skip_turn and self.use_force
                 memory.update(phase="descend" if aligned or skip else "align",
                               z_cmd=float(hover[2]), t_phase=t)
@@ -187,20 +198,17 @@ class InsertionController(ScriptedController):
             return target, closed
         if phase == "align":
             goal = self.tcp_for(hover)
-            R_now = vector_to_pose(s[:6]).rotation()
-            turn = (goal.rotation() @ R_now.inverse()).ToAngleAxis()
-            if turn.angle() < ALIGNED or t - memory["t_phase"] > ALIGN_TIMEOUT:
-                memory.update(phase="descend", t_phase=t)
-                return goal, closed
-            step = RotationMatrix(AngleAxis(min(ALIGN_STEP, turn.angle()), turn.axis()))
-            return RigidTransform(step @ R_now, goal.translation()), closed
+            step = self._turn_in_place(t, s, goal, memory)
+            if step is not None:
+                return step, closed
+            memory.update(phase="descend", t_phase=t)
+            return goal, closed
         if phase == "descend":
             z_cmd = memory["z_cmd"] - DESCENT_STEP
             floor = self.goal_z - 0.004
             memory["z_cmd"] = z_cmd = max(z_cmd, floor)
             misaligned = memory.get("misaligned", False)
-            target = self.tcp_for([*self.goal_xy, z_cmd],
-                                  self.approach_yaw if misaligned else None)
+            target = self.tcp_for([*self.goal_xy, z_cmd], approach_yaw if misaligned else None)
             if self.use_force:
                 if misaligned and fz > CONTACT_FORCE:
                     memory.update(phase="realign", t_phase=t, z_hold=float(obj[2]) + LIFT)
@@ -215,14 +223,11 @@ class InsertionController(ScriptedController):
             return target, closed
         if phase == "realign":
             goal = self.tcp_for([*self.goal_xy, memory["z_hold"]])
-            R_now = vector_to_pose(s[:6]).rotation()
-            turn = (goal.rotation() @ R_now.inverse()).ToAngleAxis()
-            if turn.angle() < ALIGNED or t - memory["t_phase"] > ALIGN_TIMEOUT:
-                memory.update(phase="descend", t_phase=t, misaligned=False,
-                              z_cmd=memory["z_hold"])
-                return goal, closed
-            step = RotationMatrix(AngleAxis(min(ALIGN_STEP, turn.angle()), turn.axis()))
-            return RigidTransform(step @ R_now, goal.translation()), closed
+            step = self._turn_in_place(t, s, goal, memory)
+            if step is not None:
+                return step, closed
+            memory.update(phase="descend", t_phase=t, misaligned=False, z_cmd=memory["z_hold"])
+            return goal, closed
         if phase == "search":
             return self._search(t, obj, fz, memory), closed
         if phase == "insert":
