@@ -396,6 +396,10 @@ def _validate_hardware(station) -> None:
     if not 0 < hw.start_speed_factor <= MAX_START_SPEED_FACTOR:
         raise ForceRFTError(f"station.hardware.start_speed_factor: must be in (0, "
                             f"{MAX_START_SPEED_FACTOR:g}], got {hw.start_speed_factor:g}")
+    if not 0 <= hw.realtime_priority <= 99:
+        raise ForceRFTError("station.hardware.realtime_priority: must be 0 (the default "
+                            f"scheduler) or a SCHED_FIFO priority 1..99, got "
+                            f"{hw.realtime_priority}")
     if not 1 <= hw.ft_port <= 65535:
         raise ForceRFTError(f"station.hardware.ft_port: must be 1..65535, got {hw.ft_port}")
     if not 1 <= hw.ft_speed_ms <= 255:

@@ -171,22 +171,28 @@ class LinkPlant:
             self.link.command[C_RECOVER] += 1
 
 
-def run_devices(link: LoopbackLink, width: float, connection) -> None:
+def run_devices(link: LoopbackLink, width: float, connection, priority: int = 0) -> None:
     """The loopback devices' process: the HEX-E and 2F-85 fakes, fed by the cell's plant
     through the link. Apart from the plant's process so that their answers never wait for
-    a plant step (a real sensor and gripper run on their own hardware)."""
+    a plant step (a real sensor and gripper run on their own hardware). ``priority``: the
+    station's ``realtime_priority`` (0: the default scheduler, at a raised nice)."""
     import sys
 
     from forcerft_drake.hardware.fake_hexe import FakeHexE
     from forcerft_drake.hardware.fake_robotiq import FakeRobotiq
 
     sys.setswitchinterval(0.0002)  # two server threads and this loop: answer promptly
-    try:  # a real sensor and gripper have hardware of their own: keep ahead of batch jobs
-        os.nice(-10)
-    except OSError:
-        pass
     ft = gripper = None
     try:
+        if priority:  # before the fakes' threads start, so that they inherit it
+            from forcerft_drake.hardware.realtime import loopback_priority, set_fifo
+
+            set_fifo(loopback_priority(priority))
+        else:  # a real sensor and gripper have hardware of their own: keep ahead of jobs
+            try:
+                os.nice(-10)
+            except OSError:
+                pass
         ft = FakeHexE(link.raw_wrench, offset=SENSOR_OFFSET)
 
         def target(value: float) -> None:

@@ -23,6 +23,12 @@ class HardwareConfig:
     # s between the station's ticks: read the devices, check them, move the impedance
     # reference (franky's own loop runs at 1 kHz in C++); the watchdogs' resolution.
     loop_period: float = 0.004
+    # SCHED_FIFO priority (1-99) of the station's paced loop and its drivers' threads while
+    # connected; 0 keeps the default scheduler. The prior's worker thread stays at the
+    # default; on loopback the cell's and the devices' processes run one below (they
+    # stand for hardware with processors of its own). Needs CAP_SYS_NICE (root, or an
+    # rtprio limit, as libfranka's setup gives). docs/hardware.md, "Real-time priority".
+    realtime_priority: int = 0
     # The move to each episode's sampled start pose (R29), after the operator's reset and
     # before the first decision: franky's relative dynamics factor, the fraction of its
     # Cartesian velocity, acceleration and jerk limits (1.7-3 m/s, by libfranka build).

@@ -347,6 +347,12 @@ class HardwareStation(Diagram):
 
                 franky, robot_host, ft_host = fake_franky, LOOPBACK_HOST, "127.0.0.1"
                 fake_franky.register_plant(LOOPBACK_HOST, LinkPlant(link))
+            # After the loopback's processes are spawned (they set their own, one below) and
+            # before the drivers start their threads, which inherit it.
+            if hw.realtime_priority:
+                from forcerft_drake.hardware.realtime import set_fifo
+
+                self._scheduling = set_fifo(hw.realtime_priority)
             p = config.impedance
             arm = FrankaArm(robot_host, franky=franky,
                             translational_stiffness=p.translational_stiffness,
@@ -461,7 +467,8 @@ class HardwareStation(Diagram):
                                   cell_child)),
             context.Process(target=run_devices, name="forcerft-loopback-devices",
                             daemon=True, args=(link, float(self.init.gripper_width),
-                                               devices_child))]
+                                               devices_child,
+                                               self.hardware.realtime_priority))]
         for process in self._processes:
             _start_without_main(process)
         timeout = self.hardware.loopback_start_timeout
@@ -516,6 +523,11 @@ class HardwareStation(Diagram):
                     pass
             self.devices = None
         self._stop_cell()
+        if getattr(self, "_scheduling", None) is not None:
+            from forcerft_drake.hardware.realtime import restore
+
+            restore(self._scheduling)
+            self._scheduling = None
         if getattr(self, "_gc_frozen", False):
             gc.unfreeze()
             self._gc_frozen = False

@@ -37,6 +37,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageRgb8U
 
+from forcerft_drake.hardware.realtime import default_scheduling
 from forcerft_drake.systems.chunk_schedule import F_MODEL, HORIZON, Chunk
 
 # s between a paced prior's polls: a chunk done just before a decision tick is published at
@@ -68,6 +69,9 @@ class _Inference:
 
     def _run(self, policy, observation) -> None:
         try:
+            # Started by a real-time paced loop (station.hardware.realtime_priority), this
+            # thread inherited SCHED_FIFO: the loop's core must stay the loop's.
+            default_scheduling()
             self._actions = np.asarray(policy(observation), dtype=float)
         except BaseException as error:  # noqa: BLE001 - re-raised in the diagram's thread
             self._error = error
