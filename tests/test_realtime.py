@@ -1,7 +1,7 @@
 """Real-time scheduling of the cell's paced loop (issue 12, station.hardware.
 realtime_priority): the loop and the drivers' threads at SCHED_FIFO, the prior's worker at
-the default scheduler, the loopback's processes one below, everything restored at close,
-and a refusal by the kernel as one line."""
+the default scheduler, the loopback's devices one below and its simulated cell at the
+default, everything restored at close, and a refusal by the kernel as one line."""
 
 import os
 import threading
@@ -111,7 +111,7 @@ def test_a_loopback_episode_runs_its_loop_fifo_and_restores_it_at_close():
     before, injected, after = in_thread(body)
     assert injected, "the episode ended before the check"
     assert seen["loop"] == (os.SCHED_FIFO, 20)
-    assert seen["processes"] == {"forcerft-loopback-cell": (os.SCHED_FIFO, 19),
+    assert seen["processes"] == {"forcerft-loopback-cell": (os.SCHED_OTHER, 0),
                                  "forcerft-loopback-devices": (os.SCHED_FIFO, 19)}
     assert seen["receiver"] == (os.SCHED_FIFO, 20)
     assert after == before  # close() gave the default scheduler back

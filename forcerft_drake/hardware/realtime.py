@@ -26,7 +26,10 @@ _REFUSED = ("station.hardware.realtime_priority: this process may not use SCHED_
 
 
 def loopback_priority(priority: int) -> int:
-    """The loopback cell's and devices' priority below the station's ``priority``."""
+    """The loopback devices' priority, below the station's ``priority``. The simulated
+    cell stays at the default scheduler: it needs about a core of its own (1.7 ms a 2 ms
+    step, and renders) and lags when it cannot have it; at a real-time priority it would
+    hold a core and starve the fakes (F/T timeouts, measured: docs/hardware.md)."""
     return max(1, priority - 1)
 
 

@@ -25,9 +25,11 @@ class HardwareConfig:
     loop_period: float = 0.004
     # SCHED_FIFO priority (1-99) of the station's paced loop and its drivers' threads while
     # connected; 0 keeps the default scheduler. The prior's worker thread stays at the
-    # default; on loopback the cell's and the devices' processes run one below (they
-    # stand for hardware with processors of its own). Needs CAP_SYS_NICE (root, or an
-    # rtprio limit, as libfranka's setup gives). docs/hardware.md, "Real-time priority".
+    # default; on loopback the devices' process (the sensor and gripper fakes) runs one
+    # below and the simulated cell at the default (it lags when it cannot keep up, where
+    # at real-time priority it would take a core and starve the fakes). Needs
+    # CAP_SYS_NICE (root, or an rtprio limit, as libfranka's setup gives).
+    # docs/hardware.md, "Real-time priority".
     realtime_priority: int = 0
     # The move to each episode's sampled start pose (R29), after the operator's reset and
     # before the first decision: franky's relative dynamics factor, the fraction of its

@@ -347,7 +347,7 @@ class HardwareStation(Diagram):
 
                 franky, robot_host, ft_host = fake_franky, LOOPBACK_HOST, "127.0.0.1"
                 fake_franky.register_plant(LOOPBACK_HOST, LinkPlant(link))
-            # After the loopback's processes are spawned (they set their own, one below) and
+            # After the loopback's processes are spawned (the devices set their own) and
             # before the drivers start their threads, which inherit it.
             if hw.realtime_priority:
                 from forcerft_drake.hardware.realtime import set_fifo

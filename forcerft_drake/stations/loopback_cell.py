@@ -237,10 +237,6 @@ def run_cell(task, init, config, hardware, link, connection) -> None:
         cell = Cell(task, init, config, hardware, link)
         cell.publish_privileged(time.perf_counter())
         connection.send(("ready",))
-        if hardware.realtime_priority:
-            from forcerft_drake.hardware.realtime import loopback_priority, set_fifo
-
-            set_fifo(loopback_priority(hardware.realtime_priority))
         cell.run()
     except Exception as error:  # noqa: BLE001 - reported to the station, not raised here
         detail = traceback.format_exc(limit=3).strip().splitlines()[-1]
