@@ -53,6 +53,10 @@ CAMERAS = {"camera_ext": "observation.images.ext", "camera_wrist": "observation.
 STATE_NAMES = ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
 WRENCH_NAMES = ["fx", "fy", "fz", "tx", "ty", "tz"]
 DEMO_SUMMARY = "forcerft_demos.json"
+# Per frame: 1.0, or 0.0 where the demonstrator injected noise on purpose (its command then
+# is no label: ScriptedController.imitable); SFT starts no chunk there (prior.demo_data).
+# Not an observation.* or action* key, so lerobot's own policies do not take it as an input.
+IMITABLE = "imitable"
 ROBOT_TYPE = "fr3_sim"
 ROBOT_TYPES = {"sim": ROBOT_TYPE, "loopback": "fr3_loopback", "hardware": "fr3"}
 EXPERT = "expert"
@@ -67,6 +71,7 @@ def dataset_features(width: int, height: int) -> dict:
     features["observation.wrench"] = {"dtype": "float32", "shape": (6,),
                                       "names": WRENCH_NAMES}
     features["action"] = {"dtype": "float32", "shape": (7,), "names": STATE_NAMES}
+    features[IMITABLE] = {"dtype": "float32", "shape": (1,), "names": [IMITABLE]}
     return features
 
 
@@ -77,7 +82,8 @@ class DemoFrameSink(LeafSystem):
     Drake's own log sinks, so that megabytes of images are not copied with every context.
     """
 
-    def __init__(self, width: int, height: int, period: float = 1.0 / F_MODEL):
+    def __init__(self, width: int, height: int, period: float = 1.0 / F_MODEL,
+                 imitable: bool = False):
         super().__init__()
         self.frames: list[dict] = []
         self._cameras = {name: self.DeclareAbstractInputPort(
@@ -86,6 +92,9 @@ class DemoFrameSink(LeafSystem):
         self._wrench = self.DeclareVectorInputPort("wrench", 6)
         self._target = self.DeclareVectorInputPort("tcp_target", 6)
         self._gripper = self.DeclareVectorInputPort("gripper_target", 1)
+        # The demonstrator's ``imitable`` output, where it has one (a human's has not:
+        # every command of theirs is a label).
+        self._imitable = self.DeclareVectorInputPort(IMITABLE, 1) if imitable else None
         self.DeclarePeriodicPublishEvent(period, 0.0, self._sample)
 
     def _sample(self, context):
@@ -96,15 +105,20 @@ class DemoFrameSink(LeafSystem):
         frame["observation.wrench"] = np.array(self._wrench.Eval(context), np.float32)
         frame["command_seen"] = np.r_[self._target.Eval(context),
                                       self._gripper.Eval(context)].astype(np.float32)
+        frame["imitable_seen"] = np.array(
+            self._imitable.Eval(context) if self._imitable is not None else [1.0], np.float32)
         self.frames.append(frame)
 
 
 def label_actions(frames: list[dict]) -> list[dict]:
-    """Frames with their ``action`` (the command seen one frame later; see module doc)."""
+    """Frames with their ``action`` (the command seen one frame later; see module doc) and
+    whether that command is ``imitable``."""
     labelled = []
     for frame, later in zip(frames[:-1], frames[1:], strict=True):
-        item = {k: v for k, v in frame.items() if k not in ("command_seen", "time")}
+        item = {k: v for k, v in frame.items()
+                if k not in ("command_seen", "imitable_seen", "time")}
         item["action"] = later["command_seen"]
+        item[IMITABLE] = later["imitable_seen"]
         labelled.append(item)
     return labelled
 
@@ -149,8 +163,12 @@ def record_episode(scenario, seed: int, task=None, device=None):
             wrench.set_name("wrench_filter")
             builder.Connect(station.GetOutputPort("wrench"), wrench.get_input_port())
             wrench_port = wrench.get_output_port()
-        sink = builder.AddSystem(DemoFrameSink(config.camera_width, config.camera_height))
+        imitable = controller.HasOutputPort(IMITABLE)
+        sink = builder.AddSystem(DemoFrameSink(config.camera_width, config.camera_height,
+                                               imitable=imitable))
         sink.set_name("demo_frame_sink")
+        if imitable:
+            builder.Connect(controller.GetOutputPort(IMITABLE), sink.GetInputPort(IMITABLE))
         for name in CAMERAS:
             builder.Connect(station.GetOutputPort(name), sink.GetInputPort(name))
         builder.Connect(station.GetOutputPort("tcp_state"), sink.GetInputPort("tcp_state"))
@@ -195,6 +213,7 @@ class DemoCollection:
     # whose expert does not turn.
     turn_at: str | None = None
     skip_turn: float | None = None  # expert.skip_turn, likewise
+    frames_not_imitable: int = 0  # of ``frames``, labelled 0 in the ``imitable`` column
     already_complete: bool = False  # a --resume that found nothing to do (not recorded)
 
     @property
@@ -318,7 +337,8 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
             {"kind": "sim", **saved["station"]},
             # Before the key existed, every plug expert turned over the socket.
             saved.get("turn_at", wanted.turn_at and "hover"),
-            saved.get("skip_turn", None if wanted.skip_turn is None else 0.0))
+            saved.get("skip_turn", None if wanted.skip_turn is None else 0.0),
+            int(saved.get("frames_not_imitable", 0)))
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise ForceRFTError(f"{path}: not a collect-demos progress file ({error})") from None
     if episodes is not None:
@@ -425,6 +445,8 @@ def _collect(scenario, task, summary, device, out, max_attempts, progress):
                         dataset = LeRobotDataset.resume(repo_id, root=out,
                                                         video_backend="pyav")
                     for frame in frames:
+                        if IMITABLE not in dataset.features:  # resumed, begun before it
+                            frame = {k: v for k, v in frame.items() if k != IMITABLE}
                         dataset.add_frame({**frame, "task": task.instruction})
                     # A process pool forked from this multi-threaded process can deadlock.
                     dataset.save_episode(parallel_encoding=False)
@@ -434,6 +456,8 @@ def _collect(scenario, task, summary, device, out, max_attempts, progress):
                     dataset = None
                     summary.seeds_kept.append(seed)
                     summary.frames += len(frames)
+                    summary.frames_not_imitable += sum(
+                        1 for frame in frames if frame[IMITABLE][0] < 0.5)
                     if summary.demonstrator != EXPERT:
                         summary.plant_success[str(seed)] = plant_verdict(task, result)
                     summary.wall_time = previous_wall + time.perf_counter() - start

@@ -219,6 +219,42 @@ def test_the_plug_expert_that_skips_its_turn_recovers_from_the_socket_top():
     assert not make_task("plug_insertion").make_controller("expert", init).skip_turn
 
 
+def test_the_skipped_turns_descent_is_not_imitable_the_recovery_is():
+    """The noise of ``expert.skip_turn`` is the misaligned descent: the commands decided in
+    it, up to and including the one issued when the touch is felt, are marked not
+    imitable on the controller's ``imitable`` port (R7: the demonstrations keep those frames
+    but start no chunk there, prior/demo_data.py); the lift, the turn and the aligned
+    descent after it are imitable, as is every command of an expert that does not skip."""
+    from pydrake.systems.analysis import Simulator
+
+    task = make_task("plug_insertion")
+    task.skip_turn = 1.0
+    init = misaligned_start(task)
+    controller = task.make_controller("expert", init)
+    context = controller.CreateDefaultContext()
+    s = plug_at_rim_state(task, init, controller)
+    controller.GetInputPort("tcp_state").FixValue(context, s)
+    wrench = controller.GetInputPort("wrench").FixValue(context, np.zeros(6))
+    descending = {"phase": "descend", "misaligned": True, "approach_yaw": float(s[5]),
+                  "z_cmd": init.params["entry_z"] + 0.01, "t_phase": 0.0}
+    context.get_mutable_abstract_state(0).set_value(descending)
+    simulator = Simulator(controller, context)
+    port = controller.GetOutputPort("imitable")
+    flags, phases = [], []
+    for k, fz in enumerate([0.0, 0.0, 10.0, 0.0, 0.0]):  # the touch felt at the 3rd tick
+        wrench.GetMutableData().set_value(np.array([0, 0, fz, 0, 0, 0.0]))
+        simulator.AdvanceTo(0.1 * k + 0.05)  # the tick at 0.1 k
+        flags.append(port.Eval(context)[0])
+        memory = context.get_abstract_state(0).get_value()
+        phases.append((memory["phase"], memory.get("misaligned", False)))
+    # (The state is held aligned at the rim, so the realign ends at once.)
+    assert phases == [("descend", True), ("descend", True), ("realign", True),
+                      ("descend", False), ("descend", False)]
+    assert flags == [0.0, 0.0, 0.0, 1.0, 1.0]
+    plain = task.make_controller("expert", task.sample_initial_state(0))
+    assert plain.imitable({"phase": "descend"}) and plain.imitable({"phase": "align"})
+
+
 def test_expert_skip_turn_is_checked():
     from forcerft_drake.errors import ForceRFTError
     from forcerft_drake.scenario import load_scenario, scenario_task

@@ -249,3 +249,69 @@ def test_ctrl_c_during_a_save_takes_effect_after_it():
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     finally:
         signal.signal(signal.SIGINT, inherited)
+
+
+def test_frames_marked_not_imitable_start_no_chunk_and_an_old_dataset_resumes(
+        tmp_path, monkeypatch):
+    """R7's labels: frames whose command is a demonstrator's deliberate noise are kept in
+    the dataset (the state they lead to is the point) with ``imitable`` 0, counted in the
+    progress file, and no SFT chunk starts at them; the frozen statistics describe the
+    chunks that do. A collection begun before the column existed resumes without it, every
+    frame a start."""
+    from forcerft_drake import demos
+    from forcerft_drake.prior.demo_data import IMITABLE_KEY
+
+    assert demos.IMITABLE == IMITABLE_KEY
+    label = demos.label_actions
+
+    def noisy_frames_2_to_4(frames):
+        labelled = label(frames)
+        for frame in labelled[2:5]:
+            frame[demos.IMITABLE] = np.zeros(1, np.float32)
+        return labelled
+
+    monkeypatch.setattr(demos, "label_actions", noisy_frames_2_to_4)
+    monkeypatch.setattr(episode, "open_operator_device", lambda section: Human(KEEP + KEEP))
+    out = tmp_path / "noisy"
+    collect_demos(_scenario(), 2, out)
+    frames = _frames(out)
+    flags = np.asarray(frames[IMITABLE_KEY].tolist(), dtype=float).reshape(-1)
+    assert _progress(out)["frames_not_imitable"] == 6 == np.sum(flags == 0)
+    chunks = DemoChunks(open_demos(out), decode_images=False)
+    starts = set(chunks.starts.tolist())
+    noisy = {i for i in range(chunks.size) if flags[i] == 0}
+    assert starts == set(range(chunks.size)) - noisy
+    for ep in (0, 1):
+        rows = np.flatnonzero(chunks.episode == ep)
+        assert noisy & set(rows.tolist()) == set(rows[2:5].tolist())
+    stats = chunks.statistics("plug_insertion")
+    from forcerft_drake.actions import state_input
+
+    kept = np.array(sorted(starts))
+    np.testing.assert_allclose(stats.state_mean, state_input(chunks.states[kept]).mean(0))
+
+    # Begun without the column (a dataset of an older version), then resumed with it.
+    monkeypatch.setattr(demos, "label_actions", label)
+    old_features = demos.dataset_features
+
+    def without_imitable(width, height):
+        features = old_features(width, height)
+        features.pop(demos.IMITABLE)
+        return features
+
+    human = Human(KEEP + KEEP)
+    monkeypatch.setattr(episode, "open_operator_device", lambda section: human)
+    monkeypatch.setattr(demos, "dataset_features", without_imitable)
+    old = tmp_path / "old"
+
+    def stop_after_one(summary, result):
+        if len(summary.seeds_kept) == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        collect_demos(_scenario(), 2, old, progress=stop_after_one)
+    monkeypatch.setattr(demos, "dataset_features", old_features)
+    collect_demos(_scenario(), 2, old, resume=True)
+    assert IMITABLE_KEY not in _frames(old).columns
+    chunks = DemoChunks(open_demos(old), decode_images=False)
+    np.testing.assert_array_equal(chunks.starts, np.arange(chunks.size))

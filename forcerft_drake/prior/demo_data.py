@@ -23,6 +23,9 @@ from forcerft_drake.systems.chunk_schedule import F_MODEL, HORIZON
 # The feature names of demonstrations and of the prior's batches (factory.py uses these).
 IMAGE_KEYS = ("observation.images.ext", "observation.images.wrist")
 STATE_KEY, WRENCH_KEY, ACTION_KEY = "observation.state", "observation.wrench", "action"
+# Optional: 0.0 on frames whose label is a demonstrator's deliberate noise (= demos.IMITABLE,
+# a test keeps them equal). No chunk starts there; datasets without it are all imitable.
+IMITABLE_KEY = "imitable"
 REQUIRED_SHAPES = {STATE_KEY: (7,), WRENCH_KEY: (6,), ACTION_KEY: (7,)}
 STATS_FILE = "forcerft_prior.json"
 # Floors keep an axis the demonstrations hardly move from turning sensor noise into huge
@@ -170,6 +173,15 @@ class DemoChunks:
         tasks = dataset.meta.tasks
         self.instruction = str(tasks.index[0]) if len(tasks) else ""
         self.size = len(self.states)
+        # The frames a training chunk may start from (R7): not where the demonstrator was
+        # injecting noise (demos.IMITABLE). Its state is still reached and its later
+        # slots still belong to the chunks of the frames before it: a prior learns to
+        # recover from the noise, not to make it.
+        if IMITABLE_KEY in dataset.meta.features:
+            imitable = np.asarray(table[IMITABLE_KEY], dtype=float).reshape(self.size)
+            self.starts = np.flatnonzero(imitable > 0.5)
+        else:
+            self.starts = np.arange(self.size)
         # Last frame index of each frame's episode: chunk slots beyond it are padding.
         self.episode_end = np.empty(self.size, dtype=int)
         for ep in np.unique(self.episode):
@@ -222,19 +234,21 @@ class DemoChunks:
         """``a ⊖ s_req`` (R3, R5) of every valid slot of every chunk, flattened."""
         out = []
         for k in range(HORIZON):
-            valid = np.arange(self.size) + k <= self.episode_end
-            rows = np.flatnonzero(valid)
+            rows = self.starts[self.starts + k <= self.episode_end[self.starts]]
             out.append(relative(self.actions[rows + k], self.states[rows]))
         return np.concatenate(out)
 
     def statistics(self, task: str) -> PriorStats:
+        """R2, R3's frozen statistics over what training sees: the chunks' start frames
+        and their slots."""
         delta = self.relative_chunks()
-        states = state_input(self.states)
+        states = state_input(self.states[self.starts])
+        wrenches = self.wrenches[self.starts]
         return PriorStats(
             state_mean=states.mean(0),
             state_std=_floored(states.std(0), STATE_FLOORS),
-            wrench_mean=self.wrenches.mean(0),
-            wrench_std=_floored(self.wrenches.std(0), WRENCH_FLOORS),
+            wrench_mean=wrenches.mean(0),
+            wrench_std=_floored(wrenches.std(0), WRENCH_FLOORS),
             action=ActionNormalizer(delta.mean(0), _floored(delta.std(0), ACTION_FLOORS)),
             instruction=self.instruction, task=task, orientation="tool_down")
 

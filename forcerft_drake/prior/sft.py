@@ -176,7 +176,8 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
             tick = time.perf_counter()
             for group in optimizer.param_groups:
                 group["lr"] = learning_rate(step, config) * group.get("lr_scale", 1.0)
-            indices = sampler.integers(0, demos.size, config.batch_size)
+            # = integers(0, size) when every frame is a start (bit-identical to before).
+            indices = demos.starts[sampler.integers(0, len(demos.starts), config.batch_size)]
             batch = prepare_batch(policy, demos.batch(indices, stats))
             loss, info = policy.forward(batch)
             optimizer.zero_grad(set_to_none=True)
@@ -193,7 +194,8 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
                 _save_checkpoint(out, done, policy, optimizer, sampler, config, stats, losses)
     policy.eval()
     summary = {"dataset": str(dataset_dir), "task": task, "config": asdict(config),
-               "frames": demos.size, "final_loss_mean_last_500": float(np.mean(losses[-500:])),
+               "frames": demos.size, "chunk_starts": len(demos.starts),
+               "final_loss_mean_last_500": float(np.mean(losses[-500:])),
                "update_time_median_s": float(np.median(step_times)) if step_times else None,
                "updates_this_run": len(step_times),
                "update_time_total_s": float(np.sum(step_times)),

@@ -142,11 +142,12 @@ def measured_width(station, context) -> float:
 class ScriptedController(LeafSystem):
     """Base of the scripted task controllers: decides at 10 Hz through the policy's ports.
 
-    Inputs ``tcp_state`` (7) and ``wrench`` (6); outputs ``tcp_target`` (6) and
-    ``gripper_target`` (1). The command is discrete state; the controller's memory (phase,
-    search progress) is an abstract state, so a Simulator context holds everything.
-    Subclasses implement ``decide(t, s, w, memory) -> (pose6, width)``; ``memory`` is a dict
-    they may mutate.
+    Inputs ``tcp_state`` (7) and ``wrench`` (6); outputs ``tcp_target`` (6),
+    ``gripper_target`` (1) and ``imitable`` (1: 1.0, or 0.0 while the command is noise a
+    demonstration injects on purpose, which a prior should not learn; ``imitable``). The
+    command is discrete state; the controller's memory (phase, search progress) is an
+    abstract state, so a Simulator context holds everything. Subclasses implement
+    ``decide(t, s, w, memory) -> (pose6, width)``; ``memory`` is a dict they may mutate.
     """
 
     period = 0.1
@@ -159,10 +160,16 @@ class ScriptedController(LeafSystem):
         command = np.concatenate([init.tcp_pose, [init.gripper_command]])
         self._command = self.DeclareDiscreteState(command)
         self._memory = self.DeclareAbstractState(AbstractValue.Make({}))
+        self._imitable = self.DeclareDiscreteState([1.0])  # of the command in _command
         self.DeclareVectorOutputPort("tcp_target", 6, self._calc_target,
                                      {self.discrete_state_ticket(self._command)})
         self.DeclareVectorOutputPort("gripper_target", 1, self._calc_gripper,
                                      {self.discrete_state_ticket(self._command)})
+        self.DeclareVectorOutputPort(
+            "imitable", 1,
+            lambda context, output: output.SetFromVector(
+                context.get_discrete_state(self._imitable).value()),
+            {self.discrete_state_ticket(self._imitable)})
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, 0.0, self._tick)
 
     def _calc_target(self, context, output):
@@ -175,15 +182,25 @@ class ScriptedController(LeafSystem):
         memory = dict(context.get_abstract_state(self._memory).get_value())
         s = self._tcp_state.Eval(context)
         w = self._wrench.Eval(context)
+        # Judged in the memory the command is decided in: a tick that ends a noisy phase
+        # still issues that phase's command.
+        imitable = self.imitable(memory)
         pose, width = self.decide(context.get_time(), s, w, memory, context)
         if isinstance(pose, RigidTransform):
             pose = pose_to_vector(pose)
         state.get_mutable_discrete_state(self._command).set_value(
             np.concatenate([pose, [width]]))
+        state.get_mutable_discrete_state(self._imitable).set_value([float(imitable)])
         state.get_mutable_abstract_state(self._memory).set_value(memory)
 
     def decide(self, t, s, w, memory, context):  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def imitable(self, memory: dict) -> bool:
+        """Whether the command decided in ``memory`` is one to imitate (R7's labels). A
+        demonstrator that injects noise (DART-style) says False while it does: its state
+        is recorded, and a prior learns what it does next from there, not the noise."""
+        return True
 
 
 class IdleController(ScriptedController):

@@ -166,6 +166,11 @@ class InsertionController(ScriptedController):
         step = RotationMatrix(AngleAxis(min(ALIGN_STEP, turn.angle()), turn.axis()))
         return RigidTransform(step @ R_now, goal.translation())
 
+    def imitable(self, memory: dict) -> bool:
+        """Not the misaligned descent of a skipped turn (``skip_turn``): the noise that
+        brings the plug to the socket top misaligned. The recovery from there is imitable."""
+        return not (memory.get("phase") == "descend" and memory.get("misaligned", False))
+
     def decide(self, t, s, w, memory, context):
         if "phase" not in memory:
             turns_first = self.turn_at == "start" and self.yaw != self.approach_yaw
