@@ -27,12 +27,15 @@ def demo_dir(plug_demos):
 
 
 def test_action_label_is_the_response_one_frame_later():
-    frames = [{"time": k / 30, "command_seen": np.full(7, float(k)), "observation.state": k}
-              for k in range(4)]
+    frames = [{"time": k / 30, "command_seen": np.full(7, float(k)), "observation.state": k,
+               "imitable_seen": np.array([float(k != 2)])} for k in range(4)]
     labelled = label_actions(frames)
     assert len(labelled) == 3
     assert [f["action"][0] for f in labelled] == [1.0, 2.0, 3.0]
-    assert all("command_seen" not in f and "time" not in f for f in labelled)
+    # Whether a label is noise travels with the label (the command decided at frame k + 1).
+    assert [f["imitable"][0] for f in labelled] == [1.0, 0.0, 1.0]
+    assert all("command_seen" not in f and "time" not in f and "imitable_seen" not in f
+               for f in labelled)
 
 
 def test_round_trip_through_lerobot(demo_dir):
