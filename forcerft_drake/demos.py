@@ -214,6 +214,7 @@ class DemoCollection:
     turn_at: str | None = None
     skip_turn: float | None = None  # expert.skip_turn, likewise
     frames_not_imitable: int = 0  # of ``frames``, labelled 0 in the ``imitable`` column
+    stroke_order: str | None = None  # expert.stroke_order: the wiping expert's, likewise
     already_complete: bool = False  # a --resume that found nothing to do (not recorded)
 
     @property
@@ -288,7 +289,8 @@ def collect_demos(scenario, episodes: int | None, out: Path, first_seed: int | N
         fixture_error=getattr(task, "fixture_error", None) if who == EXPERT else None,
         station=_station_record(config),
         turn_at=getattr(task, "turn_at", None) if who == EXPERT else None,
-        skip_turn=getattr(task, "skip_turn", None) if who == EXPERT else None)
+        skip_turn=getattr(task, "skip_turn", None) if who == EXPERT else None,
+        stroke_order=getattr(task, "stroke_order", None) if who == EXPERT else None)
     if resume:
         summary = _resumable(out, wanted, episodes, first_seed, task_fixture_error)
         if summary.already_complete:
@@ -338,7 +340,9 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
             # Before the key existed, every plug expert turned over the socket.
             saved.get("turn_at", wanted.turn_at and "hover"),
             saved.get("skip_turn", None if wanted.skip_turn is None else 0.0),
-            int(saved.get("frames_not_imitable", 0)))
+            int(saved.get("frames_not_imitable", 0)),
+            # Before the key existed, the wiping expert took the strokes as listed.
+            saved.get("stroke_order", wanted.stroke_order and "listed"))
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise ForceRFTError(f"{path}: not a collect-demos progress file ({error})") from None
     if episodes is not None:
@@ -349,7 +353,8 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
     for name, attribute in (("task", "task"), ("demonstrator", "demonstrator"),
                             ("fixture error", "fixture_error"),
                             ("expert.turn_at", "turn_at"),
-                            ("expert.skip_turn", "skip_turn")):
+                            ("expert.skip_turn", "skip_turn"),
+                            ("expert.stroke_order", "stroke_order")):
         then, now = getattr(summary, attribute), getattr(wanted, attribute)
         if then != now:
             raise ForceRFTError(f"--resume: {out} was collected with {name} {then}, "

@@ -20,7 +20,7 @@ default. Sections:
 - ``limits``: the SafetyFilter's limits (R4);
 - ``expert``: how the scripted expert demonstrates (plug insertion: where it turns the plug,
   ``turn_at: hover | start``, and ``skip_turn``, the probability that it skips the hover
-  turn and recovers from the socket top);
+  turn and recovers from the socket top; wiping: ``stroke_order: listed | nearest``);
 - ``online``: the online run (R30): variant, budget, seeds, checkpoint cadence;
 - ``evaluation``: episodes and first seed of ``forcerft evaluate`` (R29).
 
@@ -117,6 +117,9 @@ class ExpertSection:
     # Plug insertion: the probability per episode that the expert skips its hover turn,
     # touches the socket top misaligned and recovers there (tasks/insertion.py, LIFT).
     skip_turn: float = 0.0
+    # Wiping: the order of the strokes, as sampled (listed) or the nearest one with ink next
+    # (nearest); tasks/wiping.py, STROKE_ORDERS.
+    stroke_order: str = "listed"
 
 
 @dataclass
@@ -287,6 +290,8 @@ def scenario_task(scenario):
     if hasattr(task, "turn_at"):
         task.turn_at = scenario.expert.turn_at
         task.skip_turn = scenario.expert.skip_turn
+    if hasattr(task, "stroke_order"):
+        task.stroke_order = scenario.expert.stroke_order
     return task
 
 
@@ -306,6 +311,7 @@ def validate(s: Scenario) -> None:
     """The checks beyond types: choices, ranges and what goes together."""
     from forcerft_drake.tasks import TASKS
     from forcerft_drake.tasks.insertion import TURN_AT
+    from forcerft_drake.tasks.wiping import STROKE_ORDERS
 
     if not s.task:
         raise ForceRFTError("task: required (one of " + ", ".join(sorted(TASKS)) + ")")
@@ -315,6 +321,10 @@ def validate(s: Scenario) -> None:
     if s.expert.turn_at != "hover" and s.task != "plug_insertion":
         raise ForceRFTError(f"expert.turn_at: only plug insertion's expert turns the held "
                             f"object, not {s.task}'s")
+    _one_of("expert.stroke_order", s.expert.stroke_order, STROKE_ORDERS)
+    if s.expert.stroke_order != "listed" and s.task != "wiping":
+        raise ForceRFTError("expert.stroke_order: only the wiping expert wipes strokes "
+                            f"(task {s.task})")
     if not 0.0 <= s.expert.skip_turn <= 1.0:
         raise ForceRFTError(f"expert.skip_turn: must be in [0, 1], got {s.expert.skip_turn}")
     if s.expert.skip_turn > 0 and (s.task != "plug_insertion" or s.expert.turn_at != "hover"):

@@ -266,3 +266,51 @@ def test_expert_skip_turn_is_checked():
     with pytest.raises(ForceRFTError, match="expert.turn_at: hover"):
         load_scenario("diagrams/plug_insertion.yaml",
                       {"expert.skip_turn": 0.5, "expert.turn_at": "start"})
+
+
+def test_the_wiping_expert_can_take_the_nearest_stroke_next():
+    """``expert.stroke_order: nearest`` (tasks/wiping.py, STROKE_ORDERS): the expert first
+    wipes the stroke whose nearer pass end is closest to the eraser, from that end, then
+    the nearest one with ink left from where it lifted. The default keeps the order the
+    scene listed (stroke 0 first, then 1), as every collected demonstration did."""
+    from forcerft_drake.tasks.wiping import NOMINAL_BOARD_HEIGHT
+    from forcerft_drake.tasks.wiping_passes import stroke_span
+
+    task = make_task("wiping")
+    init = next(i for i in map(task.sample_initial_state, range(50))
+                if len(i.params["strokes"]) == 3)
+    cells = sum(len(x) for x in init.params["strokes"])
+    ends = [stroke_span(x) for x in init.params["strokes"]]
+
+    def nearest(xy, candidates):
+        return min(((np.linalg.norm(e - xy), k, r) for k in candidates
+                    for r, e in enumerate(ends[k])))[1:]
+
+    width = np.array([init.gripper_width])
+    s0 = np.r_[init.tcp_pose, width]
+    task.stroke_order = "nearest"
+    expert = task.make_controller("expert", init)
+    first, reverse = nearest(expert.felt_from_tcp(s0)[:2], range(3))
+    memory, _, _ = drive(expert, s0, np.zeros(6), 0.05, {"ink": np.ones(cells)})
+    assert (memory["stroke"], memory["reverse"]) == (first, bool(reverse))
+    assert memory["phase"] == "approach"
+
+    # Lifted off the end of the first stroke, which is clean: the nearest of the other two.
+    end = ends[first][0 if reverse else 1]
+    hover = NOMINAL_BOARD_HEIGHT + 0.05
+    s = np.r_[expert.tcp_for([*end, hover]), width]
+    ink = np.ones(cells)
+    offsets = np.cumsum([0] + [len(x) for x in init.params["strokes"]])
+    ink[offsets[first]:offsets[first + 1]] = 0
+    lifted = {"phase": "next", "stroke": first, "reverse": bool(reverse), "visited": [],
+              "z": hover}
+    memory, _, _ = drive(task.make_controller("expert", init), s, np.zeros(6), 0.05,
+                         {"ink": ink}, memory=lifted)
+    second, reverse2 = nearest(end, [k for k in range(3) if k != first])
+    assert (memory["stroke"], memory["reverse"]) == (second, bool(reverse2))
+    assert memory["visited"] == [first]
+
+    task.stroke_order = "listed"
+    memory, _, _ = drive(task.make_controller("expert", init), s0, np.zeros(6), 0.05,
+                         {"ink": np.ones(cells)})
+    assert memory["stroke"] == 0 and not memory.get("reverse", False)

@@ -207,6 +207,22 @@ def test_a_resume_that_does_not_match_is_one_line_and_changes_nothing(
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "expert.turn_at hover, not start" in err
     assert _snapshot(out) == before
+    # And the wiping expert's stroke order; a file from before the key took them as listed.
+    progress.update(task="wiping", instruction="wipe the whiteboard clean",
+                    fixture_error=None, turn_at=None, skip_turn=None)
+    progress.pop("stroke_order")
+    (out / "forcerft_demos.json").write_text(json.dumps(progress))
+    before = _snapshot(out)
+    assert main([*base, "--task", "wiping", "--set", "expert.stroke_order=nearest"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "expert.stroke_order listed, not nearest" in err
+    assert _snapshot(out) == before
+    progress.update(task="plug_insertion", instruction="insert the plug into the socket",
+                    fixture_error=0.0025)
+    progress.pop("turn_at")
+    progress.pop("skip_turn")
+    (out / "forcerft_demos.json").write_text(json.dumps(progress))
+    before = _snapshot(out)
 
     # Without --resume an existing collection stays an error; --resume needs one.
     assert main([*CLI, "--out", str(out)]) == 2

@@ -124,6 +124,12 @@ def test_online_runs_from_a_scenario(monkeypatch, tmp_path):
     (["online", str(DIAGRAMS / "plug_insertion_operator.yaml"), "--task", "wiping",
       "--out", "X"], "is for task plug_insertion, not wiping"),
     (["collect-demos", "--task", "juggling", "--out", "X"], "unknown task"),
+    (["collect-demos", "--task", "wiping", "--set", "expert.stroke_order=random", "--out",
+      "X"], "expert.stroke_order: 'random' is not one of listed, nearest"),
+    (["collect-demos", "--task", "plug_insertion", "--set", "expert.stroke_order=nearest",
+      "--out", "X"], "expert.stroke_order: only the wiping expert wipes strokes"),
+    (["collect-demos", "--task", "ring_on_peg", "--set", "expert.skip_turn=0.5",
+      "--out", "X"], "expert.skip_turn: only plug insertion's hover turn"),
 ])
 def test_online_and_demos_refuse_bad_input_in_one_line(tmp_path, capsys, argv, message):
     argv = [str(tmp_path / a) if a == "X" else a for a in argv]

@@ -27,6 +27,12 @@ NOMINAL_BOARD_HEIGHT = 0.0125  # m, centre of the board-height distribution
 LIFTED_CLEARANCE = 0.01  # m of felt above the board that counts as lifted
 STOPPED_SPEED = 0.005  # m/s of the TCP that counts as stopped
 INK_COLOR = np.array([0.05, 0.1, 0.55, 1.0])
+# Which stroke the expert wipes next (scenario key expert.stroke_order): "listed", in the
+# order the scene sampled them, or "nearest": the stroke with ink whose nearer end is
+# closest to the eraser, from that end. The listed order is random with respect to anything
+# a camera sees, so from one initial view the demonstrations (R7) head for any of two or
+# three strokes; the nearest one is a function of the observation (docs/prior.md).
+STROKE_ORDERS = ("listed", "nearest")
 
 
 class Wiping(Task):
@@ -34,6 +40,7 @@ class Wiping(Task):
     instruction = "wipe the whiteboard clean"
     time_limit = 180.0
     held_object = "eraser"
+    stroke_order = "listed"  # the expert's (STROKE_ORDERS; scenario.scenario_task sets it)
 
     def sample_initial_state(self, seed: int) -> InitialState:
         rng = np.random.default_rng(seed)
@@ -134,7 +141,9 @@ class Wiping(Task):
     def make_controller(self, kind: str, init: InitialState):
         if kind == "idle":
             return IdleController(init)
-        return WipingController(init, use_force=(kind == "expert"))
+        return WipingController(init, use_force=(kind == "expert"),
+                                stroke_order=self.stroke_order if kind == "expert"
+                                else "listed")
 
     def connect_controller(self, builder, station, controller) -> None:
         if isinstance(controller, WipingController):
@@ -163,9 +172,13 @@ class WipingController(ScriptedController):
     stroke is clean; the nominal controller presses to the nominal board height and makes a
     fixed two passes per stroke."""
 
-    def __init__(self, init: InitialState, use_force: bool):
+    def __init__(self, init: InitialState, use_force: bool, stroke_order: str = "listed"):
         super().__init__(init)
+        if stroke_order not in STROKE_ORDERS:
+            raise ValueError(f"stroke_order {stroke_order!r} is not one of "
+                             f"{', '.join(STROKE_ORDERS)}")
         self.use_force = use_force
+        self.stroke_order = stroke_order
         self._ink = self.DeclareVectorInputPort(
             "ink", sum(len(s) for s in init.params["strokes"]))
         self.grasp = EraserGrasp(init.params["grasp"])
@@ -179,18 +192,34 @@ class WipingController(ScriptedController):
     def felt_from_tcp(self, s) -> np.ndarray:
         return self.grasp.felt_from_tcp(s)
 
-    def _stroke_span(self, k):
-        return stroke_span(self.strokes[k])
+    def _stroke_span(self, k, reverse: bool = False):
+        a, b = stroke_span(self.strokes[k])
+        return (b, a) if reverse else (a, b)
+
+    def _nearest(self, felt_xy, candidates) -> tuple[int, bool] | None:
+        """The candidate stroke whose nearer pass end is closest to ``felt_xy``, and
+        whether its pass starts at the far end of the listed cells."""
+        best = None
+        for k in candidates:
+            for reverse, end in zip((False, True), stroke_span(self.strokes[k]),
+                                    strict=True):
+                distance = float(np.linalg.norm(end - felt_xy))
+                if best is None or distance < best[0]:
+                    best = (distance, k, reverse)
+        return None if best is None else best[1:]
 
     def decide(self, t, s, w, memory, context):
         ink = self._ink.Eval(context)
         offsets = np.cumsum([0] + [len(x) for x in self.strokes])
+        felt = self.felt_from_tcp(s)
+        if "phase" not in memory and self.stroke_order == "nearest":
+            k, reverse = self._nearest(felt[:2], range(len(self.strokes)))
+            memory.update(stroke=k, reverse=reverse, visited=[])
         phase = memory.setdefault("phase", "approach")
         k = memory.setdefault("stroke", 0)
-        felt = self.felt_from_tcp(s)
         hover = NOMINAL_BOARD_HEIGHT + 0.05
         if phase in ("approach", "touch", "wipe"):
-            a, b = self._stroke_span(k)
+            a, b = self._stroke_span(k, memory.get("reverse", False))
         if phase == "approach":
             goal = np.array([*a, hover])
             step = goal - felt
@@ -227,13 +256,22 @@ class WipingController(ScriptedController):
         if phase == "next":
             memory["z"] += 0.01
             if memory["z"] >= hover - 1e-9 or felt[2] > hover - 0.005:
-                nxt = k + 1
-                if self.use_force:
-                    while nxt < len(self.strokes) and not np.any(
-                            ink[offsets[nxt]:offsets[nxt + 1]] > 0):
-                        nxt += 1
+                if self.stroke_order == "nearest":
+                    visited = [*memory["visited"], k]
+                    left = [j for j in range(len(self.strokes)) if j not in visited and (
+                        not self.use_force or np.any(ink[offsets[j]:offsets[j + 1]] > 0))]
+                    choice = self._nearest(felt[:2], left)
+                    memory["visited"] = visited
+                    nxt, reverse = choice if choice is not None else (len(self.strokes),
+                                                                       False)
+                else:
+                    nxt, reverse = k + 1, False
+                    if self.use_force:
+                        while nxt < len(self.strokes) and not np.any(
+                                ink[offsets[nxt]:offsets[nxt + 1]] > 0):
+                            nxt += 1
                 if nxt < len(self.strokes):
-                    memory.update(phase="approach", stroke=nxt)
+                    memory.update(phase="approach", stroke=nxt, reverse=reverse)
                 else:
                     memory.update(phase="stop", hold=[*felt[:2], hover])
             return self.tcp_for([*felt[:2], min(memory["z"], hover)]), 0.0
