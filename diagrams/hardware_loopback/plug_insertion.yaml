@@ -27,6 +27,8 @@ station:
     collision_force: 80.0     # N, franky set_collision_behavior
     collision_torque: 30.0    # N m
     start_speed_factor: 0.05  # franky's dynamics factor, move to the start pose (R29)
+    realtime_priority: 0      # SCHED_FIFO 1-99 for the paced loop (needs CAP_SYS_NICE);
+                              #   50 meets the 5 ms jitter goal here (docs/hardware.md)
     ft_host: 192.168.1.1      # ignored in loopback (a FakeHexE on 127.0.0.1)
     ft_port: 49152
     ft_speed_ms: 1            # 1 kHz
