@@ -20,7 +20,8 @@ default. Sections:
 - ``limits``: the SafetyFilter's limits (R4);
 - ``expert``: how the scripted expert demonstrates (plug insertion: where it turns the plug,
   ``turn_at: hover | start``, and ``skip_turn``, the probability that it skips the hover
-  turn and recovers from the socket top; wiping: ``stroke_order: listed | nearest``);
+  turn and recovers from the socket top, and ``recover_height``, where it turns there;
+  wiping: ``stroke_order: listed | nearest``);
 - ``online``: the online run (R30): variant, budget, seeds, checkpoint cadence;
 - ``evaluation``: episodes and first seed of ``forcerft evaluate`` (R29).
 
@@ -117,6 +118,9 @@ class ExpertSection:
     # Plug insertion: the probability per episode that the expert skips its hover turn,
     # touches the socket top misaligned and recovers there (tasks/insertion.py, LIFT).
     skip_turn: float = 0.0
+    # Plug insertion: where the skipped turn is made, m above the touch (negative: pressed
+    # into the socket top); tasks/insertion.py, RECOVER_HEIGHTS.
+    recover_height: float = 0.003
     # Wiping: the order of the strokes, as sampled (listed) or the nearest one with ink next
     # (nearest); tasks/wiping.py, STROKE_ORDERS.
     stroke_order: str = "listed"
@@ -290,6 +294,7 @@ def scenario_task(scenario):
     if hasattr(task, "turn_at"):
         task.turn_at = scenario.expert.turn_at
         task.skip_turn = scenario.expert.skip_turn
+        task.recover_height = scenario.expert.recover_height
     if hasattr(task, "stroke_order"):
         task.stroke_order = scenario.expert.stroke_order
     return task
@@ -310,7 +315,7 @@ def _positive(key: str, value, minimum=0.0, strict=True) -> None:
 def validate(s: Scenario) -> None:
     """The checks beyond types: choices, ranges and what goes together."""
     from forcerft_drake.tasks import TASKS
-    from forcerft_drake.tasks.insertion import TURN_AT
+    from forcerft_drake.tasks.insertion import LIFT, RECOVER_HEIGHTS, TURN_AT
     from forcerft_drake.tasks.wiping import STROKE_ORDERS
 
     if not s.task:
@@ -321,6 +326,13 @@ def validate(s: Scenario) -> None:
     if s.expert.turn_at != "hover" and s.task != "plug_insertion":
         raise ForceRFTError(f"expert.turn_at: only plug insertion's expert turns the held "
                             f"object, not {s.task}'s")
+    low, high = RECOVER_HEIGHTS
+    if not low <= s.expert.recover_height <= high:
+        raise ForceRFTError(f"expert.recover_height: must be in [{low:g}, {high:g}] m, got "
+                            f"{s.expert.recover_height:g}")
+    if s.expert.recover_height != LIFT and s.expert.skip_turn == 0:
+        raise ForceRFTError("expert.recover_height: only the recovery of a skipped turn has "
+                            "one (set expert.skip_turn > 0)")
     _one_of("expert.stroke_order", s.expert.stroke_order, STROKE_ORDERS)
     if s.expert.stroke_order != "listed" and s.task != "wiping":
         raise ForceRFTError("expert.stroke_order: only the wiping expert wipes strokes "

@@ -177,18 +177,24 @@ def test_expert_turn_at_is_checked_and_reaches_the_task(tmp_path):
         load_scenario("diagrams/ring_on_peg.yaml", {"expert.turn_at": "start"})
 
 
-def test_the_plug_expert_that_skips_its_turn_recovers_from_the_socket_top():
+@pytest.mark.parametrize("recover_height", [None, -0.004])
+def test_the_plug_expert_that_skips_its_turn_recovers_from_the_socket_top(recover_height):
     """``expert.skip_turn`` (tasks/insertion.py, LIFT): an expert that skips the hover turn
     descends with its approach yaw until it feels the socket top, lifts by LIFT and turns
     there in place to the opening's yaw, then descends aligned: the demonstrations (R7) then
     hold the state the priors fail in (misaligned on the socket top, docs/prior.md
-    "Session 24") with a turn label. The draw is per seed and reproducible."""
+    "Session 24") with a turn label. The draw is per seed and reproducible.
+    ``expert.recover_height`` moves that turn: -4 mm presses the plug into the socket top
+    while it turns (session 25)."""
     from forcerft_drake.actions import wrap_angle
     from forcerft_drake.stations.kinematics import pose_to_vector, vector_to_pose
     from forcerft_drake.tasks.insertion import ALIGN_STEP, LIFT
 
     task = make_task("plug_insertion")
     task.skip_turn = 1.0
+    if recover_height is not None:
+        task.recover_height = recover_height
+    height = LIFT if recover_height is None else recover_height
     init = misaligned_start(task)
     controller = task.make_controller("expert", init)
     assert controller.skip_turn
@@ -202,7 +208,7 @@ def test_the_plug_expert_that_skips_its_turn_recovers_from_the_socket_top():
         new = np.array([*pose_to_vector(target), s[6]])
         phase = memory["phase"]
         if phase == "realign":
-            touch_z = touch_z or memory["z_hold"] - LIFT
+            touch_z = touch_z or memory["z_hold"] - height
             assert abs(wrap_angle(new[5] - s[5])) <= ALIGN_STEP + 1e-9
         phases.append(phase)
         s = new
@@ -214,7 +220,7 @@ def test_the_plug_expert_that_skips_its_turn_recovers_from_the_socket_top():
     yaw = vector_to_pose(s[:6]).rotation().ToRollPitchYaw().yaw_angle()
     error = wrap_angle(4 * (yaw - init.params["perceived"]["fixture"][3])) / 4
     assert abs(error) < np.deg2rad(0.5)
-    assert abs(controller.obj_from_tcp(s)[2] - (touch_z + LIFT)) < 1e-6  # turned lifted
+    assert abs(controller.obj_from_tcp(s)[2] - (touch_z + height)) < 1e-6  # turned there
     # The skip is drawn per seed: the default expert never skips.
     assert not make_task("plug_insertion").make_controller("expert", init).skip_turn
 

@@ -130,6 +130,11 @@ def test_online_runs_from_a_scenario(monkeypatch, tmp_path):
       "--out", "X"], "expert.stroke_order: only the wiping expert wipes strokes"),
     (["collect-demos", "--task", "ring_on_peg", "--set", "expert.skip_turn=0.5",
       "--out", "X"], "expert.skip_turn: only plug insertion's hover turn"),
+    (["collect-demos", "--task", "plug_insertion", "--set", "expert.recover_height=-0.004",
+      "--out", "X"], "expert.recover_height: only the recovery of a skipped turn"),
+    (["collect-demos", "--task", "plug_insertion", "--set", "expert.skip_turn=0.5", "--set",
+      "expert.recover_height=-0.02", "--out", "X"],
+     "expert.recover_height: must be in [-0.006, 0.01] m"),
 ])
 def test_online_and_demos_refuse_bad_input_in_one_line(tmp_path, capsys, argv, message):
     argv = [str(tmp_path / a) if a == "X" else a for a in argv]

@@ -42,6 +42,11 @@ TURN_AT = ("hover", "start")
 # turns there in place, then descends again: demonstrations of the recovery from that state
 # (noise injected into the demonstrator, DART-style; the skipped turn is in the labels too).
 LIFT = 0.003  # m above the touch
+# Where that recovery turn is made instead (``recover_height``, scenario key
+# expert.recover_height): m above the touch; negative presses the plug into the socket top
+# (about 1 N a mm at the station's 1000 N/m), so that the demonstrations hold the state a
+# prior fails in, pressing misaligned on the top (docs/prior.md, "Session 25").
+RECOVER_HEIGHTS = (-0.006, 0.01)  # m, the range a scenario may set
 DESCENT_STEP = 0.002  # m per decision near contact (2 cm/s)
 CONTACT_FORCE = 4.0  # N of +z reaction that means "touching"
 SEARCH_PRESS = (2.5, 7.0)  # N band the spiral search keeps the press force in
@@ -103,7 +108,8 @@ class InsertionController(ScriptedController):
     """
 
     def __init__(self, init, use_force: bool, symmetry: int, release_width: float = 0.075,
-                 settle_time: float = 3.0, turn_at: str = "hover", skip_turn: bool = False):
+                 settle_time: float = 3.0, turn_at: str = "hover", skip_turn: bool = False,
+                 recover_height: float = LIFT):
         super().__init__(init)
         self.use_force = use_force
         perceived = init.params["perceived"]
@@ -117,6 +123,7 @@ class InsertionController(ScriptedController):
             raise ValueError(f"turn_at {turn_at!r} is not one of {', '.join(TURN_AT)}")
         self.turn_at = turn_at
         self.skip_turn = skip_turn
+        self.recover_height = recover_height
         self.approach_yaw = init.tcp_pose[5]  # held until it hovers over the socket
         self.release_width = release_width
         self.settle_time = settle_time
@@ -216,7 +223,8 @@ class InsertionController(ScriptedController):
             target = self.tcp_for([*self.goal_xy, z_cmd], approach_yaw if misaligned else None)
             if self.use_force:
                 if misaligned and fz > CONTACT_FORCE:
-                    memory.update(phase="realign", t_phase=t, z_hold=float(obj[2]) + LIFT)
+                    memory.update(phase="realign", t_phase=t,
+                                  z_hold=float(obj[2]) + self.recover_height)
                 elif obj[2] < self.entry_z - 0.004:
                     memory.update(phase="insert", t_phase=t, xy=list(self.goal_xy),
                                   best_z=float(obj[2]), t_progress=t)

@@ -22,6 +22,7 @@ from forcerft_drake.tasks.base import (
 )
 from forcerft_drake.tasks.insertion import (
     FIXTURE_ERROR,
+    LIFT,
     InsertionController,
     add_held_object_probe,
     held_object_pose,
@@ -48,6 +49,8 @@ class PlugInsertion(Task):
     turn_at = "hover"
     # Probability per episode that the expert skips the hover turn (insertion.LIFT).
     skip_turn = 0.0
+    # Where the skipped turn is made, m above the touch (insertion.RECOVER_HEIGHTS).
+    recover_height = LIFT
 
     def sample_initial_state(self, seed: int) -> InitialState:
         rng = np.random.default_rng(seed)
@@ -116,4 +119,5 @@ class PlugInsertion(Task):
         # The draw depends on the seed alone, so a collection's episodes are reproducible.
         skip = bool(np.random.default_rng([init.seed, 24]).random() < self.skip_turn)
         return InsertionController(init, use_force=(kind == "expert"), symmetry=4,
-                                   turn_at=self.turn_at, skip_turn=skip)
+                                   turn_at=self.turn_at, skip_turn=skip,
+                                   recover_height=self.recover_height)
