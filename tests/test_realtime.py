@@ -99,6 +99,9 @@ def test_a_loopback_episode_runs_its_loop_fifo_and_restores_it_at_close():
                             os.sched_getparam(receiver).sched_priority)
 
     def body():
+        # Whatever this thread inherited (a test before this one may have left pytest's
+        # thread real-time), the cell must come up at the default scheduler.
+        realtime.set_fifo(3)
         before = realtime.current()
         scenario = load_scenario(LOOPBACK, {"controller": "expert",
                                             "station.hardware.ft_timeout": 0.25,

@@ -232,6 +232,12 @@ class Cell:
 def run_cell(task, init, config, hardware, link, connection) -> None:
     """The cell process's entry point: build, report the fakes' addresses, run until the
     station asks it to stop. An error goes back to the station as one line."""
+    from forcerft_drake.hardware.realtime import default_scheduling
+
+    # A child inherits its parent thread's policy: spawned from a real-time thread (a
+    # process under `chrt -f`, or one where libfranka raised its thread), the cell, which
+    # needs about a core, would hold one and starve the fakes (docs/hardware.md).
+    default_scheduling()
     cell = None
     try:
         cell = Cell(task, init, config, hardware, link)
