@@ -31,14 +31,18 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from forcerft_drake.demos import (
     CAMERAS,
     DEMO_SUMMARY,
+    IMITABLE,
     DemoFrameSink,
     saved_episodes,
     signals_held,
 )
 from forcerft_drake.errors import ForceRFTError
+from forcerft_drake.hardware import realtime
 from forcerft_drake.outputs import write_atomic
 
 CORRECTIONS_SUMMARY = "forcerft_corrections.json"
@@ -72,8 +76,9 @@ def correction_segments(frames: list[dict], min_frames: int = MIN_SEGMENT_FRAMES
         if not (frame["human"] and later["human"] and frame["segment"] == later["segment"]):
             continue
         item = {k: v for k, v in frame.items()
-                if k not in ("command_seen", "time", "human", "segment")}
+                if k not in ("command_seen", "imitable_seen", "time", "human", "segment")}
         item["action"] = later["command_seen"]
+        item[IMITABLE] = np.ones(1, np.float32)  # an operator's command is a label
         segments.setdefault(frame["segment"], []).append(item)
     return [seg for _, seg in sorted(segments.items()) if len(seg) >= min_frames]
 
@@ -270,14 +275,19 @@ def _collect(scenario, task, summary: CorrectionCollection, out: Path, progress)
         result, segments = record_corrections(scenario, seed, task)
         with signals_held():
             if segments:
+                scheduling = realtime.current()
                 dataset = LeRobotDataset.resume(repo_id, root=out, video_backend="pyav")
                 try:
                     for segment in segments:
                         for frame in segment:
+                            if IMITABLE not in dataset.features:  # older demonstrations
+                                frame = {k: v for k, v in frame.items() if k != IMITABLE}
                             dataset.add_frame({**frame, "task": task.instruction})
                         dataset.save_episode(parallel_encoding=False)
                 finally:
                     dataset.finalize()
+                    # The AV1 encoder raises its caller to SCHED_FIFO 99 (demos.py).
+                    realtime.restore(scheduling)
             summary.segments[str(seed)] = len(segments)
             summary.frames += sum(len(segment) for segment in segments)
             summary.assisted_successes += int(result.success)

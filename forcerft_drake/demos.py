@@ -45,6 +45,7 @@ from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageRgb8U
 
 from forcerft_drake.errors import ForceRFTError
+from forcerft_drake.hardware import realtime
 from forcerft_drake.outputs import write_atomic
 from forcerft_drake.systems.chunk_schedule import F_MODEL
 from forcerft_drake.systems.wrench_filter import WrenchFilter
@@ -458,11 +459,18 @@ def _collect(scenario, task, summary, device, out, max_attempts, progress):
                         if IMITABLE not in dataset.features:  # resumed, begun before it
                             frame = {k: v for k, v in frame.items() if k != IMITABLE}
                         dataset.add_frame({**frame, "task": task.instruction})
-                    # A process pool forked from this multi-threaded process can deadlock.
-                    dataset.save_episode(parallel_encoding=False)
-                    # Finalized after every episode, the dataset on disk is whole between
-                    # episodes, whatever ends the process.
-                    dataset.finalize()
+                    # libsvtav1 (lerobot's AV1 encoder, through pyav) raises the calling
+                    # thread to SCHED_FIFO 99 where it may (root): every later episode would
+                    # run real-time and hold a core, so the policy is restored.
+                    scheduling = realtime.current()
+                    try:
+                        # A process pool forked from this multi-threaded process can deadlock.
+                        dataset.save_episode(parallel_encoding=False)
+                        # Finalized after every episode, the dataset on disk is whole
+                        # between episodes, whatever ends the process.
+                        dataset.finalize()
+                    finally:
+                        realtime.restore(scheduling)
                     dataset = None
                     summary.seeds_kept.append(seed)
                     summary.frames += len(frames)

@@ -32,7 +32,8 @@ def test_only_the_operators_commands_become_labels():
     # Frame 8's response is the prior's (frame 9): frame 8 is no label; likewise 13 (last).
     assert [[f["observation.state"] for f in s] for s in out] == [[3, 4, 5, 6, 7], [11, 12]]
     assert [[f["action"][0] for f in s] for s in out] == [[4, 5, 6, 7, 8], [12, 13]]
-    assert all(set(f) == {"observation.state", "action"} for s in out for f in s)
+    assert all(set(f) == {"observation.state", "action", "imitable"} for s in out for f in s)
+    assert all(f["imitable"][0] == 1.0 for s in out for f in s)  # an operator's is a label
 
 
 def test_a_new_segment_without_a_prior_frame_between_is_split():

@@ -286,10 +286,16 @@ def test_frames_marked_not_imitable_start_no_chunk_and_an_old_dataset_resumes(
             frame[demos.IMITABLE] = np.zeros(1, np.float32)
         return labelled
 
+    from forcerft_drake.hardware import realtime
+
     monkeypatch.setattr(demos, "label_actions", noisy_frames_2_to_4)
     monkeypatch.setattr(episode, "open_operator_device", lambda section: Human(KEEP + KEEP))
     out = tmp_path / "noisy"
+    scheduling = realtime.current()
     collect_demos(_scenario(), 2, out)
+    # The AV1 encoder raises its caller to SCHED_FIFO 99 where it may; collect-demos gives
+    # the thread its policy back, or every later episode would run real-time.
+    assert realtime.current() == scheduling
     frames = _frames(out)
     flags = np.asarray(frames[IMITABLE_KEY].tolist(), dtype=float).reshape(-1)
     assert _progress(out)["frames_not_imitable"] == 6 == np.sum(flags == 0)

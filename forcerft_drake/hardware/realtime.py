@@ -34,7 +34,9 @@ def loopback_priority(priority: int) -> int:
 
 
 def current() -> tuple[int, int]:
-    """The calling thread's (policy, priority)."""
+    """The calling thread's (policy, priority); (0, 0) off Linux."""
+    if not hasattr(os, "sched_getscheduler"):
+        return 0, 0
     return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
 
 
@@ -55,6 +57,10 @@ def set_fifo(priority: int) -> tuple[int, int]:
 
 
 def restore(previous: tuple[int, int]) -> None:
+    """The calling thread back to ``previous`` (from ``current``); a no-op when it is
+    there already, or off Linux."""
+    if not hasattr(os, "sched_setscheduler") or current() == tuple(previous):
+        return
     policy, priority = previous
     os.sched_setscheduler(0, policy, os.sched_param(priority))
 
