@@ -189,38 +189,36 @@ def test_a_resume_that_does_not_match_is_one_line_and_changes_nothing(
         assert err.count("\n") == 1 and message in err and "nothing changed" in err, err
         assert _snapshot(out) == before, argv
 
+    def refused(saved: dict, argv: list[str], message: str) -> None:
+        """A resume of the collection whose progress file says ``saved``: one line with
+        ``message``, nothing changed."""
+        (out / "forcerft_demos.json").write_text(json.dumps(saved))
+        before = _snapshot(out)
+        assert main([*base, *argv]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and message in err, err
+        assert _snapshot(out) == before
+
     # The scripted expert's fixture error is part of what is resumed.
     progress = _progress(out)
     progress.update(demonstrator="expert", fixture_error=0.001)
-    (out / "forcerft_demos.json").write_text(json.dumps(progress))
-    before = _snapshot(out)
-    assert main([*base, "--task", "plug_insertion"]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "fixture error 0.001, not 0.0025" in err
-    assert _snapshot(out) == before
+    refused(progress, ["--task", "plug_insertion"], "fixture error 0.001, not 0.0025")
     # So is where the plug expert turns; a file from before the key turned over the socket.
     progress.update(fixture_error=0.0025)
     progress.pop("turn_at", None)
-    (out / "forcerft_demos.json").write_text(json.dumps(progress))
-    before = _snapshot(out)
-    assert main([*base, "--task", "plug_insertion", "--set", "expert.turn_at=start"]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "expert.turn_at hover, not start" in err
-    assert _snapshot(out) == before
+    refused(progress, ["--task", "plug_insertion", "--set", "expert.turn_at=start"],
+            "expert.turn_at hover, not start")
+    # And where it makes a skipped turn; a file from before the key lifted 3 mm.
+    plug = {**progress, "skip_turn": 0.5}
+    plug.pop("recover_height")
+    refused(plug, ["--task", "plug_insertion", "--set", "expert.skip_turn=0.5", "--set",
+                   "expert.recover_height=-0.004"], "expert.recover_height 0.003, not -0.004")
     # And the wiping expert's stroke order; a file from before the key took them as listed.
-    progress.update(task="wiping", instruction="wipe the whiteboard clean",
-                    fixture_error=None, turn_at=None, skip_turn=None)
-    progress.pop("stroke_order")
-    (out / "forcerft_demos.json").write_text(json.dumps(progress))
-    before = _snapshot(out)
-    assert main([*base, "--task", "wiping", "--set", "expert.stroke_order=nearest"]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "expert.stroke_order listed, not nearest" in err
-    assert _snapshot(out) == before
-    progress.update(task="plug_insertion", instruction="insert the plug into the socket",
-                    fixture_error=0.0025)
-    progress.pop("turn_at")
-    progress.pop("skip_turn")
+    wiping = {**progress, "task": "wiping", "instruction": "wipe the whiteboard clean",
+              "fixture_error": None, "turn_at": None, "skip_turn": None}
+    wiping.pop("stroke_order")
+    refused(wiping, ["--task", "wiping", "--set", "expert.stroke_order=nearest"],
+            "expert.stroke_order listed, not nearest")
     (out / "forcerft_demos.json").write_text(json.dumps(progress))
     before = _snapshot(out)
 
