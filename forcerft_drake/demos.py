@@ -216,7 +216,9 @@ class DemoCollection:
     skip_turn: float | None = None  # expert.skip_turn, likewise
     frames_not_imitable: int = 0  # of ``frames``, labelled 0 in the ``imitable`` column
     stroke_order: str | None = None  # expert.stroke_order: the wiping expert's, likewise
-    recover_height: float | None = None  # expert.recover_height: the plug expert's
+    recover_height: float | None = None  # expert.recover_height: the insertion experts'
+    miss: float | None = None  # expert.miss, likewise
+    miss_radius: float | None = None  # expert.miss_radius, likewise
     already_complete: bool = False  # a --resume that found nothing to do (not recorded)
 
     @property
@@ -293,7 +295,9 @@ def collect_demos(scenario, episodes: int | None, out: Path, first_seed: int | N
         turn_at=getattr(task, "turn_at", None) if who == EXPERT else None,
         skip_turn=getattr(task, "skip_turn", None) if who == EXPERT else None,
         stroke_order=getattr(task, "stroke_order", None) if who == EXPERT else None,
-        recover_height=getattr(task, "recover_height", None) if who == EXPERT else None)
+        recover_height=getattr(task, "recover_height", None) if who == EXPERT else None,
+        miss=getattr(task, "miss", None) if who == EXPERT else None,
+        miss_radius=getattr(task, "miss_radius", None) if who == EXPERT else None)
     if resume:
         summary = _resumable(out, wanted, episodes, first_seed, task_fixture_error)
         if summary.already_complete:
@@ -346,8 +350,13 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
             int(saved.get("frames_not_imitable", 0)),
             # Before the key existed, the wiping expert took the strokes as listed.
             saved.get("stroke_order", wanted.stroke_order and "listed"),
-            # Before the key existed, the plug expert lifted 3 mm (insertion.LIFT).
-            saved.get("recover_height", None if wanted.recover_height is None else 0.003))
+            # Before the key existed, the plug expert lifted 3 mm (insertion.LIFT); before
+            # the ring expert could miss, its recover_height was recorded as null.
+            saved.get("recover_height") if wanted.recover_height is None
+            or saved.get("recover_height") is not None else 0.003,
+            # Before the keys existed, no expert missed on purpose.
+            miss=saved.get("miss", None if wanted.miss is None else 0.0),
+            miss_radius=saved.get("miss_radius", wanted.miss_radius))
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise ForceRFTError(f"{path}: not a collect-demos progress file ({error})") from None
     if episodes is not None:
@@ -360,7 +369,8 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
                             ("expert.turn_at", "turn_at"),
                             ("expert.skip_turn", "skip_turn"),
                             ("expert.stroke_order", "stroke_order"),
-                            ("expert.recover_height", "recover_height")):
+                            ("expert.recover_height", "recover_height"),
+                            ("expert.miss", "miss"), ("expert.miss_radius", "miss_radius")):
         then, now = getattr(summary, attribute), getattr(wanted, attribute)
         if then != now:
             raise ForceRFTError(f"--resume: {out} was collected with {name} {then}, "

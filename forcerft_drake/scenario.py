@@ -20,8 +20,10 @@ default. Sections:
 - ``limits``: the SafetyFilter's limits (R4);
 - ``expert``: how the scripted expert demonstrates (plug insertion: where it turns the plug,
   ``turn_at: hover | start``, and ``skip_turn``, the probability that it skips the hover
-  turn and recovers from the socket top, and ``recover_height``, where it turns there;
-  wiping: ``stroke_order: listed | nearest``);
+  turn and recovers from the socket top; plug insertion and ring-on-peg: ``miss``, the
+  probability that it misses the fixture's axis by up to ``miss_radius`` and recovers from
+  the fixture's top, and ``recover_height``, where it recovers; wiping: ``stroke_order:
+  listed | nearest``);
 - ``online``: the online run (R30): variant, budget, seeds, checkpoint cadence;
 - ``evaluation``: episodes and first seed of ``forcerft evaluate`` (R29).
 
@@ -118,8 +120,14 @@ class ExpertSection:
     # Plug insertion: the probability per episode that the expert skips its hover turn,
     # touches the socket top misaligned and recovers there (tasks/insertion.py, LIFT).
     skip_turn: float = 0.0
-    # Plug insertion: where the skipped turn is made, m above the touch (negative: pressed
-    # into the socket top); tasks/insertion.py, RECOVER_HEIGHTS.
+    # Plug insertion and ring-on-peg: the probability per episode that the expert misses the
+    # fixture's axis on purpose, touches its top and recovers there, and by at most how far
+    # (m); tasks/insertion.py, MISS_RADII.
+    miss: float = 0.0
+    miss_radius: float = 0.02
+    # Plug insertion and ring-on-peg: where the skipped turn or the missed approach's
+    # recovery is made, m above the touch (negative: pressed into the fixture's top);
+    # tasks/insertion.py, RECOVER_HEIGHTS.
     recover_height: float = 0.003
     # Wiping: the order of the strokes, as sampled (listed) or the nearest one with ink next
     # (nearest); tasks/wiping.py, STROKE_ORDERS.
@@ -294,6 +302,9 @@ def scenario_task(scenario):
     if hasattr(task, "turn_at"):
         task.turn_at = scenario.expert.turn_at
         task.skip_turn = scenario.expert.skip_turn
+    if hasattr(task, "miss"):
+        task.miss = scenario.expert.miss
+        task.miss_radius = scenario.expert.miss_radius
         task.recover_height = scenario.expert.recover_height
     if hasattr(task, "stroke_order"):
         task.stroke_order = scenario.expert.stroke_order
@@ -315,7 +326,7 @@ def _positive(key: str, value, minimum=0.0, strict=True) -> None:
 def validate(s: Scenario) -> None:
     """The checks beyond types: choices, ranges and what goes together."""
     from forcerft_drake.tasks import TASKS
-    from forcerft_drake.tasks.insertion import LIFT, RECOVER_HEIGHTS, TURN_AT
+    from forcerft_drake.tasks.insertion import LIFT, MISS_RADII, RECOVER_HEIGHTS, TURN_AT
     from forcerft_drake.tasks.wiping import STROKE_ORDERS
 
     if not s.task:
@@ -330,9 +341,19 @@ def validate(s: Scenario) -> None:
     if not low <= s.expert.recover_height <= high:
         raise ForceRFTError(f"expert.recover_height: must be in [{low:g}, {high:g}] m, got "
                             f"{s.expert.recover_height:g}")
-    if s.expert.recover_height != LIFT and s.expert.skip_turn == 0:
-        raise ForceRFTError("expert.recover_height: only the recovery of a skipped turn has "
-                            "one (set expert.skip_turn > 0)")
+    if s.expert.recover_height != LIFT and s.expert.skip_turn == 0 and s.expert.miss == 0:
+        raise ForceRFTError("expert.recover_height: only the recovery of a skipped turn or a "
+                            "missed approach has one (set expert.skip_turn or expert.miss "
+                            "> 0)")
+    if not 0.0 <= s.expert.miss <= 1.0:
+        raise ForceRFTError(f"expert.miss: must be in [0, 1], got {s.expert.miss}")
+    if s.expert.miss > 0 and s.task not in ("plug_insertion", "ring_on_peg"):
+        raise ForceRFTError(f"expert.miss: only the insertion experts aim at an axis, not "
+                            f"{s.task}'s")
+    low, high = MISS_RADII
+    if not low <= s.expert.miss_radius <= high:
+        raise ForceRFTError(f"expert.miss_radius: must be in [{low:g}, {high:g}] m, got "
+                            f"{s.expert.miss_radius:g}")
     _one_of("expert.stroke_order", s.expert.stroke_order, STROKE_ORDERS)
     if s.expert.stroke_order != "listed" and s.task != "wiping":
         raise ForceRFTError("expert.stroke_order: only the wiping expert wipes strokes "

@@ -13,7 +13,8 @@ the request state, denormalized with the prior's frozen statistics, R3). A prior
 toward the opening plans a turn of the opposite sign to the yaw error; the ratio
 ``planned / needed`` is the closed-loop counterpart of scripts/teacher_forced.py's slope.
 The plug's pose comes from the measured TCP and the episode's true grasp, as in
-scripts/trace_record.py.
+scripts/trace_record.py. On ring-on-peg the fixture is the peg's base and the yaw columns
+read 0 (the ring is round).
 """
 
 from __future__ import annotations
@@ -45,10 +46,18 @@ def object_in_fixture(X_fixture, X_grasp, tcp6) -> tuple[np.ndarray, float]:
     return X.translation(), float(np.rad2deg(np.arctan2(R[1, 0], R[0, 0])))
 
 
+def fixture_pose(task: str, params: dict) -> tuple[float, float, float, float]:
+    """The fixture's frame: the socket's origin and yaw, or the peg's base (no yaw: the ring
+    is round, so its yaw error reads 0)."""
+    if task == "plug_insertion":
+        return tuple(params["socket"])
+    return (*params["peg"], 0.0)
+
+
 def run_seed(scenario, seed: int) -> tuple[list[dict], dict]:
     task = make_task(scenario.task)
     init = task.sample_initial_state(seed)
-    x, y, z, yaw = init.params["socket"]
+    x, y, z, yaw = fixture_pose(scenario.task, init.params)
     X_fixture = RigidTransform(RotationMatrix.MakeZRotation(yaw), [x, y, z])
     X_grasp = grasp_transform(init.params["grasp"])
     chunks: list[dict] = []
@@ -58,12 +67,16 @@ def run_seed(scenario, seed: int) -> tuple[list[dict], dict]:
         actions = original(self, observation)
         state = np.asarray(observation["tcp_state"], dtype=float)
         offset, obj_yaw = object_in_fixture(X_fixture, X_grasp, state[:6])
+        if scenario.task != "plug_insertion":
+            obj_yaw = 0.0
         entry = {"height_mm": offset[2] * 1e3, "offset_mm": (offset[:2] * 1e3).tolist(),
                  "yaw_error_deg": float(wrap90(obj_yaw)), "fz": float(observation["wrench"][2]),
                  "plan": {}}
         for slot in SLOTS:
             target = from_model(actions[slot], state, self.stats.action)
             planned, planned_yaw = object_in_fixture(X_fixture, X_grasp, target[:6])
+            if scenario.task != "plug_insertion":
+                planned_yaw = 0.0
             entry["plan"][slot] = {
                 "turn_deg": float(wrap90(planned_yaw - obj_yaw)),
                 "move_mm": ((planned[:2] - offset[:2]) * 1e3).tolist(),
@@ -76,7 +89,7 @@ def run_seed(scenario, seed: int) -> tuple[list[dict], dict]:
         result, _ = run_episode(scenario, seed)
     finally:
         PriorPolicy.__call__ = original
-    start = wrap90(np.rad2deg(init.tcp_pose[5] - yaw))
+    start = wrap90(np.rad2deg(init.tcp_pose[5] - yaw)) if scenario.task == "plug_insertion" else 0.0
     summary = {"seed": seed, "success": bool(result.success),
                "start_yaw_error_deg": float(start),
                "final": result.final_task_state, "chunks": len(chunks)}
@@ -85,7 +98,7 @@ def run_seed(scenario, seed: int) -> tuple[list[dict], dict]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("scenario", help="a plug-insertion scenario YAML")
+    parser.add_argument("scenario", help="a plug-insertion or ring-on-peg scenario YAML")
     parser.add_argument("--seeds", type=int, nargs="+", required=True)
     parser.add_argument("--prior", help="prior checkpoint (default: the scenario's)")
     parser.add_argument("--controller", choices=("force_prior", "smolvla_sft"),
@@ -97,9 +110,9 @@ def main() -> None:
     if args.controller:
         overrides["controller"] = args.controller
     scenario = load_scenario(args.scenario, overrides)
-    if scenario.task != "plug_insertion":
+    if scenario.task not in ("plug_insertion", "ring_on_peg"):
         raise SystemExit(f"error: {args.scenario} is a {scenario.task} scenario; this "
-                         f"diagnosis reads the plug's yaw")
+                         f"diagnosis reads a held object against its fixture")
     everything = []
     for seed in args.seeds:
         chunks, summary = run_seed(scenario, seed)

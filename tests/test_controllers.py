@@ -261,6 +261,91 @@ def test_the_skipped_turns_descent_is_not_imitable_the_recovery_is():
     assert plain.imitable({"phase": "descend"}) and plain.imitable({"phase": "align"})
 
 
+@pytest.mark.parametrize("task_name, recover_height",
+                         [("ring_on_peg", None), ("ring_on_peg", -0.003),
+                          ("plug_insertion", None)])
+def test_the_insertion_experts_that_miss_recover_from_the_fixture_top(task_name,
+                                                                     recover_height):
+    """``expert.miss`` (tasks/insertion.py, MISS_RADII): an expert that misses on purpose
+    aims its hover point and its descent the drawn offset off the perceived axis, feels the
+    fixture's top there, and moves back over the axis at ``recover_height`` above the touch,
+    at most RECENTER_STEP a decision, then descends on the axis: demonstrations (R7) of the
+    recovery from where the ring priors fail (on the peg top, off its axis; docs/prior.md
+    "Session 26"). The missed approach is marked not imitable on the ``imitable`` port's
+    judgement, the recovery is imitable."""
+    from forcerft_drake.stations.kinematics import pose_to_vector
+    from forcerft_drake.tasks.insertion import LIFT, MISS_RADII, RECENTER_STEP
+
+    task = make_task(task_name)
+    task.miss = 1.0
+    if recover_height is not None:
+        task.recover_height = recover_height
+    height = LIFT if recover_height is None else recover_height
+    init = task.sample_initial_state(3)
+    controller = task.make_controller("expert", init)
+    miss = controller.miss
+    assert MISS_RADII[0] <= np.linalg.norm(miss) <= task.miss_radius
+    axis = np.asarray(init.params["perceived"]["fixture"][:2])
+    top = init.params["perceived"]["fixture"][2]
+    s = np.array([*init.tcp_pose, init.gripper_width])
+    phases, flags, memory = [], [], {}
+    for k in range(600):
+        obj = controller.obj_from_tcp(s)
+        fz = 10.0 if obj[2] <= top else 0.0  # off the axis the top holds the object up
+        flags.append(controller.imitable(memory))
+        before = memory.get("phase")
+        target, _ = controller.decide(0.1 * k, s, np.array([0, 0, fz, 0, 0, 0.0]), memory, None)
+        new = np.array([*pose_to_vector(target), s[6]])
+        if memory["phase"] == "recenter" and before == "descend":
+            # The touch is where the miss aimed, not over the axis.
+            np.testing.assert_allclose(obj[:2] - axis, miss, atol=0.002)
+            assert memory["z_hold"] == pytest.approx(obj[2] + height)
+        if before == "recenter":  # the commands decided in the recovery
+            moved = controller.obj_from_tcp(new)
+            assert moved[2] == pytest.approx(memory["z_hold"], abs=1e-6)
+            # (The measured state is the last command here: a kinematic station.)
+            assert np.linalg.norm(moved[:2] - obj[:2]) <= RECENTER_STEP + 1e-6
+        phases.append(memory["phase"])
+        s = new
+        if memory["phase"] == "descend" and "recenter" in phases:
+            break
+    first = phases.index("recenter")
+    assert "descend" in phases[:first] and phases.count("recenter") >= 3
+    np.testing.assert_allclose(controller.obj_from_tcp(s)[:2], axis, atol=1e-6)
+    # Judged before each decision: the approach and the descent up to the touch are noise.
+    assert not any(flags[:first + 1]) and all(flags[first + 1:])
+    # Drawn per seed, reproducibly; the default expert never misses.
+    assert np.array_equal(task.make_controller("expert", init).miss, miss)
+    assert make_task(task_name).make_controller("expert", init).miss is None
+    assert task.make_controller("nominal", init).miss is None
+
+
+def test_sample_miss_draws_per_seed_within_the_radius():
+    from forcerft_drake.tasks.insertion import MISS_RADII, sample_miss
+
+    draws = [sample_miss(seed, 0.5, 0.02) for seed in range(200)]
+    missed = [np.linalg.norm(d) for d in draws if d is not None]
+    assert 70 < len(missed) < 130
+    assert min(missed) >= MISS_RADII[0] and max(missed) <= 0.02
+    assert draws == [sample_miss(seed, 0.5, 0.02) for seed in range(200)]
+    assert all(sample_miss(seed, 0.0, 0.02) is None for seed in range(50))
+
+
+def test_expert_miss_is_checked():
+    from forcerft_drake.errors import ForceRFTError
+    from forcerft_drake.scenario import load_scenario, scenario_task
+
+    task = scenario_task(load_scenario("diagrams/ring_on_peg.yaml", {
+        "expert.miss": 0.5, "expert.miss_radius": 0.025, "expert.recover_height": -0.003}))
+    assert (task.miss, task.miss_radius, task.recover_height) == (0.5, 0.025, -0.003)
+    with pytest.raises(ForceRFTError, match=r"expert.miss: must be in \[0, 1\]"):
+        load_scenario("diagrams/ring_on_peg.yaml", {"expert.miss": 1.5})
+    with pytest.raises(ForceRFTError, match=r"expert.miss_radius: must be in \[0.003, 0.03\]"):
+        load_scenario("diagrams/plug_insertion.yaml", {"expert.miss_radius": 0.05})
+    with pytest.raises(ForceRFTError, match="expert.miss: only the insertion experts"):
+        load_scenario("diagrams/wiping.yaml", {"expert.miss": 0.5})
+
+
 def test_expert_skip_turn_is_checked():
     from forcerft_drake.errors import ForceRFTError
     from forcerft_drake.scenario import load_scenario, scenario_task

@@ -213,6 +213,12 @@ def test_a_resume_that_does_not_match_is_one_line_and_changes_nothing(
     plug.pop("recover_height")
     refused(plug, ["--task", "plug_insertion", "--set", "expert.skip_turn=0.5", "--set",
                    "expert.recover_height=-0.004"], "expert.recover_height 0.003, not -0.004")
+    # And how often the insertion experts miss; a file from before the key never missed.
+    ring = {**progress, "task": "ring_on_peg", "instruction": "put the ring on the peg",
+            "turn_at": None, "skip_turn": None}
+    ring.pop("miss", None)
+    refused(ring, ["--task", "ring_on_peg", "--set", "expert.miss=0.5"],
+            "expert.miss 0.0, not 0.5")
     # And the wiping expert's stroke order; a file from before the key took them as listed.
     wiping = {**progress, "task": "wiping", "instruction": "wipe the whiteboard clean",
               "fixture_error": None, "turn_at": None, "skip_turn": None}

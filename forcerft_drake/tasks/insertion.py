@@ -47,11 +47,34 @@ LIFT = 0.003  # m above the touch
 # (about 1 N a mm at the station's 1000 N/m), so that the demonstrations hold the state a
 # prior fails in, pressing misaligned on the top (docs/prior.md, "Session 25").
 RECOVER_HEIGHTS = (-0.006, 0.01)  # m, the range a scenario may set
+# With a ``miss`` offset the expert aims its hover point and its descent that far off the
+# perceived axis, touches the fixture's top (the plug the socket's, the ring the peg's: both
+# are wider than MISS_RADII's top), and recovers from there: at ``recover_height`` above the
+# touch it moves to the axis at RECENTER_STEP a decision, then descends as usual. The
+# priors' ring-on-peg failures rest on the peg top 5-30 mm off its axis and slide off it,
+# where no demonstration has been (docs/prior.md, "Session 26"); DART-style noise again, the
+# missed approach marked not imitable.
+MISS_RADII = (0.003, 0.03)  # m: the offsets a scenario may ask for (expert.miss_radius)
+MISS_RADIUS = 0.02  # m, expert.miss_radius's default
+RECENTER_STEP = 0.0015  # m per decision (1.5 cm/s), pressed or not
 DESCENT_STEP = 0.002  # m per decision near contact (2 cm/s)
 CONTACT_FORCE = 4.0  # N of +z reaction that means "touching"
 SEARCH_PRESS = (2.5, 7.0)  # N band the spiral search keeps the press force in
 SEARCH_SPEED = 0.0015  # m of arc per decision
 RELEASE_WIDTH = 0.075
+
+
+def sample_miss(seed: int, probability: float, radius: float):
+    """The xy offset (m) of the expert's deliberately missed approach in episode ``seed``,
+    or None: with ``probability``, uniform in direction, its length uniform between
+    MISS_RADII's low end and ``radius``. The draw depends on the seed alone, so a
+    collection's episodes are reproducible."""
+    rng = np.random.default_rng([seed, 25])
+    if not rng.random() < probability:
+        return None
+    r = float(rng.uniform(MISS_RADII[0], radius))
+    angle = float(rng.uniform(-np.pi, np.pi))
+    return [r * np.cos(angle), r * np.sin(angle)]
 
 
 def grasp_transform(params: dict) -> RigidTransform:
@@ -109,7 +132,7 @@ class InsertionController(ScriptedController):
 
     def __init__(self, init, use_force: bool, symmetry: int, release_width: float = 0.075,
                  settle_time: float = 3.0, turn_at: str = "hover", skip_turn: bool = False,
-                 recover_height: float = LIFT):
+                 recover_height: float = LIFT, miss=None):
         super().__init__(init)
         self.use_force = use_force
         perceived = init.params["perceived"]
@@ -124,6 +147,8 @@ class InsertionController(ScriptedController):
         self.turn_at = turn_at
         self.skip_turn = skip_turn
         self.recover_height = recover_height
+        # m, the xy offset of a deliberately missed hover point (sample_miss), or None.
+        self.miss = None if miss is None else np.asarray(miss, dtype=float)
         self.approach_yaw = init.tcp_pose[5]  # held until it hovers over the socket
         self.release_width = release_width
         self.settle_time = settle_time
@@ -174,20 +199,25 @@ class InsertionController(ScriptedController):
         return RigidTransform(step @ R_now, goal.translation())
 
     def imitable(self, memory: dict) -> bool:
-        """Not the misaligned descent of a skipped turn (``skip_turn``): the noise that
-        brings the plug to the socket top misaligned. The recovery from there is imitable."""
+        """Not the misaligned descent of a skipped turn (``skip_turn``), nor a missed
+        approach (``miss``): the noise that brings the object to the fixture's top
+        misaligned or off its axis. The recovery from there is imitable."""
+        if memory.get("missed", self.miss is not None):  # (empty before the first decision)
+            return False
         return not (memory.get("phase") == "descend" and memory.get("misaligned", False))
 
     def decide(self, t, s, w, memory, context):
         if "phase" not in memory:
             turns_first = self.turn_at == "start" and self.yaw != self.approach_yaw
             memory.update(phase="turn" if turns_first else "approach", t_phase=t,
-                          approach_yaw=self.approach_yaw)
+                          approach_yaw=self.approach_yaw, missed=self.miss is not None)
         phase = memory["phase"]
         obj = self.obj_from_tcp(s)
         fz = w[2]
         closed = self.init.gripper_command
-        hover = np.array([*self.goal_xy, self.entry_z + APPROACH_HEIGHT])
+        missed = memory.get("missed", False)
+        aim_xy = self.goal_xy + self.miss if missed else self.goal_xy
+        hover = np.array([*aim_xy, self.entry_z + APPROACH_HEIGHT])
         if phase == "turn":
             at = memory.setdefault("turn_xyz", [float(v) for v in s[:3]])
             goal = RigidTransform(self.tcp_for(hover).rotation(), at)
@@ -220,14 +250,19 @@ class InsertionController(ScriptedController):
             floor = self.goal_z - 0.004
             memory["z_cmd"] = z_cmd = max(z_cmd, floor)
             misaligned = memory.get("misaligned", False)
-            target = self.tcp_for([*self.goal_xy, z_cmd], approach_yaw if misaligned else None)
+            target = self.tcp_for([*aim_xy, z_cmd], approach_yaw if misaligned else None)
             if self.use_force:
-                if misaligned and fz > CONTACT_FORCE:
+                if missed and fz > CONTACT_FORCE:
+                    memory.update(phase="recenter", t_phase=t, missed=False,
+                                  xy_cmd=[float(v) for v in obj[:2]], contact_z=float(obj[2]),
+                                  z_hold=float(obj[2]) + self.recover_height)
+                elif misaligned and fz > CONTACT_FORCE:
                     memory.update(phase="realign", t_phase=t,
                                   z_hold=float(obj[2]) + self.recover_height)
                 elif obj[2] < self.entry_z - 0.004:
+                    # A near miss may slide straight in: the rest is the usual insertion.
                     memory.update(phase="insert", t_phase=t, xy=list(self.goal_xy),
-                                  best_z=float(obj[2]), t_progress=t)
+                                  best_z=float(obj[2]), t_progress=t, missed=False)
                 elif fz > CONTACT_FORCE:
                     memory.update(phase="search", t_phase=t, theta=0.0,
                                   contact_z=float(obj[2]), press=0.006)
@@ -241,6 +276,8 @@ class InsertionController(ScriptedController):
                 return step, closed
             memory.update(phase="descend", t_phase=t, misaligned=False, z_cmd=memory["z_hold"])
             return goal, closed
+        if phase == "recenter":
+            return self._recenter(t, obj, memory, approach_yaw), closed
         if phase == "search":
             return self._search(t, obj, fz, memory), closed
         if phase == "insert":
@@ -253,6 +290,26 @@ class InsertionController(ScriptedController):
         hold = vector_to_pose(memory.get("hold", list(s[:6])))
         up = RigidTransform(hold.rotation(), hold.translation() + [0, 0, 0.06])
         return self._toward(s, up, 0.01), self.release_width
+
+    def _recenter(self, t, obj, memory, approach_yaw) -> RigidTransform:
+        """From the touch of a missed approach, back over the perceived axis at
+        ``recover_height`` above the touch; where the object drops over the peg or into the
+        opening on the way, it goes on as the search does when it finds the opening."""
+        if obj[2] < memory["contact_z"] - 0.003:
+            memory.update(phase="insert", t_phase=t, xy=list(obj[:2]), best_z=float(obj[2]),
+                          t_progress=t)
+            return self.tcp_for([*obj[:2], obj[2] - 0.004])
+        xy = np.asarray(memory["xy_cmd"])
+        d = self.goal_xy - xy
+        n = float(np.linalg.norm(d))
+        if n <= RECENTER_STEP:
+            memory.update(phase="descend", t_phase=t, z_cmd=memory["z_hold"])
+            xy = self.goal_xy
+        else:
+            xy = xy + d * (RECENTER_STEP / n)
+        memory["xy_cmd"] = [float(v) for v in xy]
+        yaw = approach_yaw if memory.get("misaligned", False) else None
+        return self.tcp_for([*xy, memory["z_hold"]], yaw)
 
     def _search(self, t, obj, fz, memory) -> RigidTransform:
         """Archimedean spiral around the perceived opening, pressing within a force band."""

@@ -23,6 +23,7 @@ from forcerft_drake.tasks.base import (
 from forcerft_drake.tasks.insertion import (
     FIXTURE_ERROR,
     LIFT,
+    MISS_RADIUS,
     InsertionController,
     add_held_object_probe,
     held_object_pose,
@@ -30,6 +31,7 @@ from forcerft_drake.tasks.insertion import (
     perceive_fixture,
     perceive_grasp,
     sample_grasp,
+    sample_miss,
 )
 
 GRASP_DEPTH = 0.012  # m the plug top stands above the TCP: the pads hold its rubber grip
@@ -49,8 +51,13 @@ class PlugInsertion(Task):
     turn_at = "hover"
     # Probability per episode that the expert skips the hover turn (insertion.LIFT).
     skip_turn = 0.0
-    # Where the skipped turn is made, m above the touch (insertion.RECOVER_HEIGHTS).
+    # Where the skipped turn is made, m above the touch (insertion.RECOVER_HEIGHTS), and
+    # the recovery from a missed approach.
     recover_height = LIFT
+    # Probability per episode that the expert misses the opening on purpose, and by at most
+    # how far (insertion.MISS_RADII).
+    miss = 0.0
+    miss_radius = MISS_RADIUS
 
     def sample_initial_state(self, seed: int) -> InitialState:
         rng = np.random.default_rng(seed)
@@ -118,6 +125,7 @@ class PlugInsertion(Task):
             return IdleController(init)
         # The draw depends on the seed alone, so a collection's episodes are reproducible.
         skip = bool(np.random.default_rng([init.seed, 24]).random() < self.skip_turn)
+        miss = sample_miss(init.seed, self.miss, self.miss_radius) if kind == "expert" else None
         return InsertionController(init, use_force=(kind == "expert"), symmetry=4,
                                    turn_at=self.turn_at, skip_turn=skip,
-                                   recover_height=self.recover_height)
+                                   recover_height=self.recover_height, miss=miss)

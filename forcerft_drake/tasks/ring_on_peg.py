@@ -22,6 +22,8 @@ from forcerft_drake.tasks.base import (
 )
 from forcerft_drake.tasks.insertion import (
     FIXTURE_ERROR,
+    LIFT,
+    MISS_RADIUS,
     InsertionController,
     add_held_object_probe,
     held_object_pose,
@@ -29,6 +31,7 @@ from forcerft_drake.tasks.insertion import (
     perceive_fixture,
     perceive_grasp,
     sample_grasp,
+    sample_miss,
 )
 
 RING_GRASP_DEPTH = 0.018  # m from the TCP down to the ring bottom
@@ -46,6 +49,11 @@ class RingOnPeg(Task):
     # collect-demos --fixture-error sets it for the demonstrator only.
     fixture_error = FIXTURE_ERROR
     held_object = "ring"
+    # Probability per episode that the expert misses the peg on purpose, by at most how far,
+    # and at what height above the touch it moves back over the axis (insertion.MISS_RADII).
+    miss = 0.0
+    miss_radius = MISS_RADIUS
+    recover_height = LIFT
 
     def sample_initial_state(self, seed: int) -> InitialState:
         rng = np.random.default_rng(seed)
@@ -104,5 +112,7 @@ class RingOnPeg(Task):
     def make_controller(self, kind: str, init: InitialState):
         if kind == "idle":
             return IdleController(init)
+        miss = sample_miss(init.seed, self.miss, self.miss_radius) if kind == "expert" else None
         return InsertionController(init, use_force=(kind == "expert"), symmetry=0,
-                                   release_width=0.085)
+                                   release_width=0.085, recover_height=self.recover_height,
+                                   miss=miss)
