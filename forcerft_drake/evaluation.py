@@ -125,17 +125,45 @@ def evaluate(scenario, seeds=None, jobs: int | None = None, quiet: bool = False,
     finally:
         if handle is not None:
             handle.close()
-    results.sort(key=lambda r: r["seed"])
     return {
         "scenario": scenario.name, "task": scenario.task,
         "controller": "forcerft" if scenario.actor.checkpoint else scenario.controller,
         "actor": scenario.actor.checkpoint, "scenario_settings": scenario.to_dict(),
+        **_totals(results, records=None if records is None else str(records))}
+
+
+def _totals(results: list[dict], records: str | None) -> dict:
+    results = sorted(results, key=lambda r: r["seed"])
+    return {
         "episodes": len(results), "successes": sum(r["success"] for r in results),
         "protective_stops": sum(r["protective_stop"] for r in results),
         "timeouts": sum(r["timed_out"] for r in results),
         "resets_needed": sum(r.get("reset_needed", False) for r in results),
         "takeovers": sum(r.get("takeovers", 0) for r in results),
-        "seeds": [r["seed"] for r in results],
-        "records": None if records is None else str(records),
-        "results": [{k: v for k, v in r.items() if k != "initial_state"} for r in results],
-    }
+        "seeds": [r["seed"] for r in results], "records": records,
+        "results": [{k: v for k, v in r.items() if k != "initial_state"} for r in results]}
+
+
+def merge(evaluations: list[dict]) -> dict:
+    """One evaluation from several of the same scenario on disjoint seeds (an evaluation
+    split across processes or sessions): the totals recounted, the ``evaluation`` section
+    naming the union's episodes and first seed."""
+    def settings(evaluation):
+        out = json.loads(json.dumps(evaluation["scenario_settings"]))
+        out.pop("evaluation", None)
+        return out
+
+    first = evaluations[0]
+    for other in evaluations[1:]:
+        if settings(other) != settings(first) or other.get("actor") != first.get("actor"):
+            raise ForceRFTError("merge: the evaluations are of different scenarios")
+    results = [r for evaluation in evaluations for r in evaluation["results"]]
+    seeds = [r["seed"] for r in results]
+    if len(set(seeds)) != len(seeds):
+        raise ForceRFTError("merge: the evaluations share seeds")
+    records = {evaluation.get("records") for evaluation in evaluations}
+    merged = {**first, **_totals(results, records.pop() if len(records) == 1 else None)}
+    section = dict(first["scenario_settings"].get("evaluation", {}))
+    section.update(episodes=len(seeds), first_seed=min(seeds))
+    merged["scenario_settings"] = {**first["scenario_settings"], "evaluation": section}
+    return merged

@@ -10,6 +10,10 @@ predicted targets lie from the labels (issue 10's diagnosis, docs/prior.md "Sess
   frames 0, 30 and 60); the yaw change over the chunk in the labels and in the prediction,
   in degrees, and their correlation. An expert that turns over the socket (session 19)
   turns 1-3 s in: ``--yaw-seconds 5 --yaw-every 10`` covers it.
+- ``--pressed-turns N``: instead, up to N chunk starts (imitable frames) that press on the
+  fixture (f_z > 2 N) and whose label turns more than 3 deg by the chunk's end: the
+  recovery turns in contact of ``expert.recover_height`` < 0 (docs/prior.md, "Session 26").
+  Prints the labelled and predicted turn by slots 24 and 49.
 The decoder starts from x_1 = 0 (noise_scale 0), so the figures do not depend on a seed.
 """
 
@@ -38,10 +42,14 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=25)
     parser.add_argument("--yaw-seconds", type=float, default=3.0)
     parser.add_argument("--yaw-every", type=int, default=30, help="frames (30 a second)")
+    parser.add_argument("--pressed-turns", type=int, default=0, metavar="N")
     args = parser.parse_args()
     torch.set_num_threads(1)
     prior = PriorPolicy(args.prior, noise_scale=0.0)
     chunks = DemoChunks(open_demos(args.demos))
+    if args.pressed_turns:
+        pressed_turns(prior, chunks, args.pressed_turns)
+        return
     lateral, yaw = [], []
     for episode in np.unique(chunks.episode)[:args.episodes]:
         rows = np.flatnonzero(chunks.episode == episode)
@@ -73,6 +81,36 @@ def main() -> None:
                   f"slope {fit:.2f}")
     for label, predicted in yaw[np.argsort(-np.abs(yaw[:, 0]))[:5]]:
         print(f"  label {label:6.1f}  predicted {predicted:6.1f}")
+
+
+def pressed_turns(prior, chunks: DemoChunks, limit: int) -> None:
+    turns = []
+    for i in chunks.starts:
+        if chunks.wrenches[i, 2] <= 2.0:
+            continue
+        label, _ = chunks.chunk(i)
+        if abs(np.degrees(wrap_angle(label[-1, 5] - chunks.states[i, 5]))) > 3.0:
+            turns.append(i)
+    picked = np.asarray(turns)[np.linspace(0, len(turns) - 1, min(limit, len(turns)))
+                               .round().astype(int)]
+    rows = []
+    for i in picked:
+        predicted = from_model(prior(observation(chunks, i)), chunks.states[i],
+                               prior.stats.action)
+        label, _ = chunks.chunk(i)
+        s = chunks.states[i, 5]
+        rows.append([np.degrees(wrap_angle(a[slot, 5] - s))
+                     for a in (label, predicted) for slot in (24, 49)])
+    rows = np.array(rows)
+    print(f"{len(turns)} imitable chunk starts press (f_z > 2 N) and turn > 3 deg; "
+          f"{len(rows)} of them, evenly spaced:")
+    print("  label@24 label@49 | predicted@24 predicted@49 (deg)")
+    for r in rows:
+        print(f"  {r[0]:8.1f} {r[1]:8.1f} | {r[2]:12.1f} {r[3]:12.1f}")
+    fit = np.polyfit(rows[:, 1], rows[:, 3], 1)[0] if len(rows) > 1 else np.nan
+    print(f"mean |label@49| {np.abs(rows[:, 1]).mean():.1f}, mean |predicted@49| "
+          f"{np.abs(rows[:, 3]).mean():.1f}, slope {fit:.2f}, correlation "
+          f"{np.corrcoef(rows[:, 1], rows[:, 3])[0, 1]:.2f}")
 
 
 if __name__ == "__main__":

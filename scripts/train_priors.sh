@@ -2,7 +2,9 @@
 # Reproduces the shipped priors from nothing (issue 10):
 #   1. the rendered corpus (20,000 scenes per task, seeds from 200000),
 #   2. the station backbone pretrained on it, copied to models/smolvlm2_station,
-#   3. 50 scripted demonstrations per task (seeds from 0),
+#   3. 50 scripted demonstrations per task (seeds from 0; the ring-on-peg expert misses the
+#      peg on purpose in about half of them and recovers, as for the shipped ring prior:
+#      docs/prior.md, "Session 26"),
 #   4. SFT of the force prior and of the SmolVLA-SFT baseline from that backbone (R7:
 #      10,000 updates each), copied to models/priors/<task>/{force_prior,smolvla_sft}.
 # Resumable: every step keeps what it finished; an interrupted corpus, pretraining or SFT
@@ -36,7 +38,12 @@ for task in $tasks; do
       echo "train_priors: $demos is an unfinished collection; remove it to record again" >&2
       exit 1
     fi
-    $forcerft collect-demos --task "$task" --episodes 50 --out "$demos"
+    expert=()
+    if [ "$task" = ring_on_peg ]; then
+      expert=(--set expert.miss=0.5 --set expert.miss_radius=0.025 \
+              --set expert.recover_height=-0.003)
+    fi
+    $forcerft collect-demos --task "$task" --episodes 50 --out "$demos" "${expert[@]}"
   fi
   for kind in force_prior smolvla_sft; do
     ckpt="$work/priors/$task/$kind"
