@@ -307,9 +307,13 @@ def cmd_train_prior(args) -> int:
         init_from = source_name(args.init_from)
     config = SFTConfig(use_force=not args.no_force, steps=args.steps, seed=args.seed,
                        init_from=init_from, backbone=args.backbone,
-                       freeze_vision_encoder=args.freeze_vision, gate_lr=args.gate_lr)
+                       freeze_vision_encoder=args.freeze_vision, gate_lr=args.gate_lr,
+                       recovery_weight=args.recovery_weight,
+                       recovery_seconds=args.recovery_seconds)
     if args.steps < 1:
         raise ForceRFTError("--steps must be at least 1")
+    if args.recovery_weight <= 0 or args.recovery_seconds <= 0:
+        raise ForceRFTError("--recovery-weight and --recovery-seconds must be > 0")
     summary = train_prior(Path(args.dataset), Path(args.out), config, resume=args.resume,
                           progress=not args.quiet,
                           log=lambda message: print(message, file=sys.stderr))
@@ -653,6 +657,13 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--gate-lr", type=float, metavar="LR",
                        help="peak learning rate of the force gate alpha (default: R7's 1e-4 "
                        "like every parameter)")
+    train.add_argument("--recovery-weight", type=float, default=1.0, metavar="K",
+                       help="draw the chunks that start within --recovery-seconds after a "
+                       "demonstrator's injected noise (imitable 0) K times as often (default "
+                       "1: R7's uniform draw)")
+    train.add_argument("--recovery-seconds", type=float, default=2.0, metavar="T",
+                       help="how long after the noise a chunk start counts as recovery "
+                       "(default 2)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(func=cmd_train_prior)
 

@@ -315,6 +315,17 @@ def test_frames_marked_not_imitable_start_no_chunk_and_an_old_dataset_resumes(
 
     kept = np.array(sorted(starts))
     np.testing.assert_allclose(stats.state_mean, state_input(chunks.states[kept]).mean(0))
+    # The recovery after the noise (frames 5, 6, ... of each episode, at 30 fps) can be
+    # drawn more often (train-prior --recovery-weight; a deviation from R7's uniform draw).
+    from forcerft_drake.prior.sft import SFTConfig, start_weights
+
+    recovering = chunks.starts[chunks.recovering(0.05)]
+    assert set(recovering.tolist()) == {np.flatnonzero(chunks.episode == ep)[5] for ep in (0, 1)}
+    assert start_weights(chunks, SFTConfig()) is None
+    p = start_weights(chunks, SFTConfig(recovery_weight=4.0, recovery_seconds=0.05))
+    assert p.sum() == pytest.approx(1.0)
+    assert set(np.flatnonzero(p == p.max())) == set(np.flatnonzero(chunks.recovering(0.05)))
+    assert p.max() == pytest.approx(4 * p.min())
 
     # Begun without the column (a dataset of an older version), then resumed with it.
     monkeypatch.setattr(demos, "label_actions", label)
@@ -341,3 +352,7 @@ def test_frames_marked_not_imitable_start_no_chunk_and_an_old_dataset_resumes(
     assert IMITABLE_KEY not in _frames(old).columns
     chunks = DemoChunks(open_demos(old), decode_images=False)
     np.testing.assert_array_equal(chunks.starts, np.arange(chunks.size))
+    from forcerft_drake.errors import ForceRFTError
+
+    with pytest.raises(ForceRFTError, match="mark no injected noise"):
+        start_weights(chunks, SFTConfig(recovery_weight=4.0))

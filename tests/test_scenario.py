@@ -136,6 +136,8 @@ def test_online_runs_from_a_scenario(monkeypatch, tmp_path):
     (["collect-demos", "--task", "plug_insertion", "--set", "expert.skip_turn=0.5", "--set",
       "expert.recover_height=-0.02", "--out", "X"],
      "expert.recover_height: must be in [-0.006, 0.01] m"),
+    (["train-prior", "--dataset", "X", "--out", "X", "--recovery-weight", "0"],
+     "--recovery-weight and --recovery-seconds must be > 0"),
 ])
 def test_online_and_demos_refuse_bad_input_in_one_line(tmp_path, capsys, argv, message):
     argv = [str(tmp_path / a) if a == "X" else a for a in argv]

@@ -178,10 +178,10 @@ class DemoChunks:
         # slots still belong to the chunks of the frames before it: a prior learns to
         # recover from the noise, not to make it.
         if IMITABLE_KEY in dataset.meta.features:
-            imitable = np.asarray(table[IMITABLE_KEY], dtype=float).reshape(self.size)
-            self.starts = np.flatnonzero(imitable > 0.5)
+            self.imitable = np.asarray(table[IMITABLE_KEY], dtype=float).reshape(self.size) > 0.5
         else:
-            self.starts = np.arange(self.size)
+            self.imitable = np.ones(self.size, dtype=bool)
+        self.starts = np.flatnonzero(self.imitable)
         # Last frame index of each frame's episode: chunk slots beyond it are padding.
         self.episode_end = np.empty(self.size, dtype=int)
         for ep in np.unique(self.episode):
@@ -190,6 +190,18 @@ class DemoChunks:
         self.images: dict[str, torch.Tensor] = {}
         if decode_images:
             self.images = {key: self._decode(dataset, key) for key in IMAGE_KEYS}
+
+    def recovering(self, seconds: float) -> np.ndarray:
+        """Of ``starts``, those within ``seconds`` after a frame of injected noise (not
+        imitable) of the same episode: the recovery the noise was injected for."""
+        noise = np.flatnonzero(~self.imitable)
+        if not len(noise) or seconds <= 0:
+            return np.zeros(len(self.starts), dtype=bool)
+        # The last noise frame at or before each start (noise frames are never starts).
+        last = np.searchsorted(noise, self.starts, side="right") - 1
+        before = noise[np.maximum(last, 0)]
+        return ((last >= 0) & (self.episode[before] == self.episode[self.starts])
+                & (self.timestamps[self.starts] - self.timestamps[before] <= seconds + 1e-9))
 
     def _decode(self, dataset, key: str) -> torch.Tensor:
         """Every frame of ``key``, in table order. Each video file is decoded once from the

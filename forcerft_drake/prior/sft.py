@@ -49,11 +49,32 @@ class SFTConfig:
     # A peak learning rate of its own for the force gate alpha (a deviation from R7 when
     # set; docs/prior.md): at 1e-4 AdamW moves alpha by at most ~1e-4 an update.
     gate_lr: float | None = None
+    # Chunks that start within recovery_seconds after injected noise (the frames a
+    # demonstrator marked not imitable, DemoChunks.recovering) are drawn recovery_weight
+    # times as often as the others: a deviation from R7's uniform draw when not 1
+    # (docs/prior.md, "Session 26"). At 1 the draw is bit-identical to before.
+    recovery_weight: float = 1.0
+    recovery_seconds: float = 2.0
 
 
 # Settings added after the first checkpoints were written: what those runs used.
 _OLDER_RUNS = {"init_from": None, "backbone": TINY_BACKBONE, "freeze_vision_encoder": False,
-               "gate_lr": None}
+               "gate_lr": None, "recovery_weight": 1.0, "recovery_seconds": 2.0}
+
+
+def start_weights(demos: DemoChunks, config: SFTConfig) -> np.ndarray | None:
+    """The probability of each of ``demos.starts`` being drawn, or None for R7's uniform
+    draw."""
+    if config.recovery_weight == 1.0:
+        return None
+    if config.recovery_weight <= 0:
+        raise ForceRFTError(f"--recovery-weight must be > 0, got {config.recovery_weight:g}")
+    recovering = demos.recovering(config.recovery_seconds)
+    if not recovering.any():
+        raise ForceRFTError("--recovery-weight: the demonstrations mark no injected noise "
+                            "(no frame has imitable 0), so there is no recovery to weight")
+    weights = np.where(recovering, config.recovery_weight, 1.0)
+    return weights / weights.sum()
 
 
 def warmup_cosine(step: int, peak: float, warmup: int, total: int, final: float) -> float:
@@ -127,6 +148,7 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
     out = Path(out)
     checkpoint = start_or_resume(out, FINAL_MARKER, STATE_FILE, resume, "a trained prior")
     demos = DemoChunks(open_demos(dataset_dir))
+    weights = start_weights(demos, config)
     task = dataset_task(dataset_dir)
     torch.manual_seed(config.seed)
     sampler = np.random.default_rng(config.seed)
@@ -177,7 +199,11 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
             for group in optimizer.param_groups:
                 group["lr"] = learning_rate(step, config) * group.get("lr_scale", 1.0)
             # = integers(0, size) when every frame is a start (bit-identical to before).
-            indices = demos.starts[sampler.integers(0, len(demos.starts), config.batch_size)]
+            if weights is None:
+                drawn = sampler.integers(0, len(demos.starts), config.batch_size)
+            else:
+                drawn = sampler.choice(len(demos.starts), config.batch_size, p=weights)
+            indices = demos.starts[drawn]
             batch = prepare_batch(policy, demos.batch(indices, stats))
             loss, info = policy.forward(batch)
             optimizer.zero_grad(set_to_none=True)
@@ -195,6 +221,7 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
     policy.eval()
     summary = {"dataset": str(dataset_dir), "task": task, "config": asdict(config),
                "frames": demos.size, "chunk_starts": len(demos.starts),
+               "recovering_starts": int(demos.recovering(config.recovery_seconds).sum()),
                "final_loss_mean_last_500": float(np.mean(losses[-500:])),
                "update_time_median_s": float(np.median(step_times)) if step_times else None,
                "updates_this_run": len(step_times),
