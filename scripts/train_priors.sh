@@ -6,7 +6,7 @@
 #      peg on purpose in about half of them and recovers, as for the shipped ring prior:
 #      docs/prior.md, "Session 26"),
 #   4. SFT of the force prior and of the SmolVLA-SFT baseline from that backbone (R7:
-#      10,000 updates each; the ring force prior with --recovery-weight 4), copied to
+#      10,000 updates each; the ring priors with --recovery-weight 4), copied to
 #      models/priors/<task>/{force_prior,smolvla_sft}.
 # Resumable: every step keeps what it finished; an interrupted corpus, pretraining or SFT
 # continues where it stopped. Progress bars show on the terminal.
@@ -49,9 +49,9 @@ for task in $tasks; do
   for kind in force_prior smolvla_sft; do
     ckpt="$work/priors/$task/$kind"
     flag=""; [ "$kind" = smolvla_sft ] && flag="--no-force"
-    # The shipped ring force prior draws the recentring after a missed approach 4x as
-    # often (a deviation from R7's uniform draw; docs/prior.md, "Session 27").
-    [ "$task" = ring_on_peg ] && [ "$kind" = force_prior ] && flag="--recovery-weight 4"
+    # The shipped ring priors draw the recentring after a missed approach 4x as often (a
+    # deviation from R7's uniform draw, the same for both; docs/prior.md, "Session 27").
+    [ "$task" = ring_on_peg ] && flag="$flag --recovery-weight 4"
     if [ ! -f "$ckpt/model.safetensors" ]; then
       resume=""; [ -f "$ckpt/training/latest" ] && resume="--resume"
       # shellcheck disable=SC2086
