@@ -82,7 +82,8 @@ def synthetic_demos(frames_per_episode=30, episodes=2, seed=0) -> DemoChunks:
     demos.instruction = INSTRUCTION
     demos.size = size
     demos.episode_end = (demos.episode + 1) * frames_per_episode - 1
-    demos.starts = np.arange(size)  # every frame imitable
+    demos.imitable = np.ones(size, dtype=bool)  # no injected noise
+    demos.starts = np.flatnonzero(demos.imitable)
     gen = torch.Generator().manual_seed(seed)
     demos.images = {key: torch.randint(0, 256, (size, 3, 128, 128), dtype=torch.uint8,
                                        generator=gen) for key in IMAGE_KEYS}
