@@ -4,9 +4,11 @@
 #   2. the station backbone pretrained on it, copied to models/smolvlm2_station,
 #   3. 50 scripted demonstrations per task (seeds from 0; the ring-on-peg expert misses the
 #      peg on purpose in about half of them and recovers, as for the shipped ring prior:
-#      docs/prior.md, "Session 26"),
+#      docs/prior.md, "Session 26"; the plug expert skips the hover turn in about half of
+#      them and makes it pressed on the socket top, as for the shipped plug force prior:
+#      "Session 28"),
 #   4. SFT of the force prior and of the SmolVLA-SFT baseline from that backbone (R7:
-#      10,000 updates each; the ring priors with --recovery-weight 4), copied to
+#      10,000 updates each; the ring and plug priors with --recovery-weight 4), copied to
 #      models/priors/<task>/{force_prior,smolvla_sft}.
 # Resumable: every step keeps what it finished; an interrupted corpus, pretraining or SFT
 # continues where it stopped. Progress bars show on the terminal.
@@ -43,15 +45,18 @@ for task in $tasks; do
     if [ "$task" = ring_on_peg ]; then
       expert=(--set expert.miss=0.5 --set expert.miss_radius=0.025 \
               --set expert.recover_height=-0.003)
+    elif [ "$task" = plug_insertion ]; then
+      expert=(--set expert.skip_turn=0.5 --set expert.recover_height=-0.004)
     fi
     $forcerft collect-demos --task "$task" --episodes 50 --out "$demos" "${expert[@]}"
   fi
   for kind in force_prior smolvla_sft; do
     ckpt="$work/priors/$task/$kind"
     flag=""; [ "$kind" = smolvla_sft ] && flag="--no-force"
-    # The shipped ring priors draw the recentring after a missed approach 4x as often (a
-    # deviation from R7's uniform draw, the same for both; docs/prior.md, "Session 27").
-    [ "$task" = ring_on_peg ] && flag="$flag --recovery-weight 4"
+    # The shipped ring and plug priors draw the recovery after the expert's injected noise
+    # (the ring's recentring, the plug's pressed turn) 4x as often: a deviation from R7's
+    # uniform draw, the same for both kinds (docs/prior.md, "Session 27", "Session 28").
+    [ "$task" != wiping ] && flag="$flag --recovery-weight 4"
     if [ ! -f "$ckpt/model.safetensors" ]; then
       resume=""; [ -f "$ckpt/training/latest" ] && resume="--resume"
       # shellcheck disable=SC2086
