@@ -57,9 +57,6 @@ for task in $tasks; do
     # (the ring's recentring, the plug's pressed turn) 4x as often: a deviation from R7's
     # uniform draw, the same for both kinds (docs/prior.md, "Session 27", "Session 28").
     [ "$task" != wiping ] && flag="$flag --recovery-weight 4"
-    # The shipped plug force prior is training seed 1 of two (seed 0 made 18/30, seed 1
-    # 27/30; docs/prior.md, "Session 28").
-    [ "$task" = plug_insertion ] && [ "$kind" = force_prior ] && flag="$flag --seed 1"
     if [ ! -f "$ckpt/model.safetensors" ]; then
       resume=""; [ -f "$ckpt/training/latest" ] && resume="--resume"
       # shellcheck disable=SC2086
