@@ -14,6 +14,10 @@ predicted targets lie from the labels (issue 10's diagnosis, docs/prior.md "Sess
   fixture (f_z > 2 N) and whose label turns more than 3 deg by the chunk's end: the
   recovery turns in contact of ``expert.recover_height`` < 0 (docs/prior.md, "Session 26").
   Prints the labelled and predicted turn by slots 24 and 49.
+- ``--whole N``: instead, every N-th frame of each episode from its start to its end: the
+  distance of the chunk's slots 9 and 49 from the labels', laterally and vertically, in mm.
+  Run on the training demonstrations and on held-out ones (``collect-demos --first-seed
+  1000``), it tells fitting from generalizing (docs/prior.md, "Session 29": wiping).
 The decoder starts from x_1 = 0 (noise_scale 0), so the figures do not depend on a seed.
 """
 
@@ -43,12 +47,16 @@ def main() -> None:
     parser.add_argument("--yaw-seconds", type=float, default=3.0)
     parser.add_argument("--yaw-every", type=int, default=30, help="frames (30 a second)")
     parser.add_argument("--pressed-turns", type=int, default=0, metavar="N")
+    parser.add_argument("--whole", type=int, default=0, metavar="N")
     args = parser.parse_args()
     torch.set_num_threads(1)
     prior = PriorPolicy(args.prior, noise_scale=0.0)
     chunks = DemoChunks(open_demos(args.demos))
     if args.pressed_turns:
         pressed_turns(prior, chunks, args.pressed_turns)
+        return
+    if args.whole:
+        whole_episodes(prior, chunks, args.episodes, args.whole)
         return
     lateral, yaw = [], []
     for episode in np.unique(chunks.episode)[:args.episodes]:
@@ -81,6 +89,24 @@ def main() -> None:
                   f"slope {fit:.2f}")
     for label, predicted in yaw[np.argsort(-np.abs(yaw[:, 0]))[:5]]:
         print(f"  label {label:6.1f}  predicted {predicted:6.1f}")
+
+
+def whole_episodes(prior, chunks: DemoChunks, episodes: int, every: int) -> None:
+    errors = []  # per frame: lateral and vertical at slot 9, then at slot 49 (mm)
+    for episode in np.unique(chunks.episode)[:episodes]:
+        for i in np.flatnonzero(chunks.episode == episode)[::every]:
+            predicted = from_model(prior(observation(chunks, i)), chunks.states[i],
+                                   prior.stats.action)
+            label, _ = chunks.chunk(i)
+            d = 1000 * (predicted[:, :3] - label[:, :3])
+            errors.append([np.linalg.norm(d[9, :2]), abs(d[9, 2]),
+                           np.linalg.norm(d[49, :2]), abs(d[49, 2])])
+    e = np.array(errors)
+    print(f"{len(e)} frames of {min(episodes, len(np.unique(chunks.episode)))} episodes, "
+          "predicted - label (mm), median [p90]:")
+    for k, name in enumerate(("slot 9 lateral", "slot 9 vertical", "slot 49 lateral",
+                              "slot 49 vertical")):
+        print(f"  {name:17s} {np.median(e[:, k]):7.1f} [{np.percentile(e[:, k], 90):7.1f}]")
 
 
 def pressed_turns(prior, chunks: DemoChunks, limit: int) -> None:
