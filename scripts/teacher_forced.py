@@ -15,7 +15,9 @@ predicted targets lie from the labels (issue 10's diagnosis, docs/prior.md "Sess
   recovery turns in contact of ``expert.recover_height`` < 0 (docs/prior.md, "Session 26").
   Prints the labelled and predicted turn by slots 24 and 49.
 - ``--whole N``: instead, every N-th frame of each episode from its start to its end: the
-  distance of the chunk's slots 9 and 49 from the labels', laterally and vertically, in mm.
+  distance of the chunk's slots 9 and 49 from the labels', laterally and vertically, in mm,
+  beside the labels' distance from the state (the error of a plan to hold still), over all
+  frames and over those before the episode's first press (f_z > 2 N).
   Run on the training demonstrations and on held-out ones (``collect-demos --first-seed
   1000``), it tells fitting from generalizing (docs/prior.md, "Session 29": wiping).
 The decoder starts from x_1 = 0 (noise_scale 0), so the figures do not depend on a seed.
@@ -93,20 +95,39 @@ def main() -> None:
 
 def whole_episodes(prior, chunks: DemoChunks, episodes: int, every: int) -> None:
     errors = []  # per frame: lateral and vertical at slot 9, then at slot 49 (mm)
+    approach = []  # whether the frame comes before the episode's first press (f_z > 2 N)
     for episode in np.unique(chunks.episode)[:episodes]:
-        for i in np.flatnonzero(chunks.episode == episode)[::every]:
+        rows = np.flatnonzero(chunks.episode == episode)
+        pressed = np.flatnonzero(chunks.wrenches[rows, 2] > 2.0)
+        first_press = rows[pressed[0]] if len(pressed) else rows[-1] + 1
+        for i in rows[::every]:
+            approach.append(i < first_press)
             predicted = from_model(prior(observation(chunks, i)), chunks.states[i],
                                    prior.stats.action)
             label, _ = chunks.chunk(i)
-            d = 1000 * (predicted[:, :3] - label[:, :3])
-            errors.append([np.linalg.norm(d[9, :2]), abs(d[9, 2]),
-                           np.linalg.norm(d[49, :2]), abs(d[49, 2])])
-    e = np.array(errors)
-    print(f"{len(e)} frames of {min(episodes, len(np.unique(chunks.episode)))} episodes, "
-          "predicted - label (mm), median [p90]:")
-    for k, name in enumerate(("slot 9 lateral", "slot 9 vertical", "slot 49 lateral",
-                              "slot 49 vertical")):
-        print(f"  {name:17s} {np.median(e[:, k]):7.1f} [{np.percentile(e[:, k], 90):7.1f}]")
+            row = []
+            # Beside each error, the label's own move from the state: the error of a prior
+            # that plans to hold still. A prior whose error is no smaller has learnt nothing
+            # of where the expert goes.
+            for plan in (predicted, chunks.states[i][None, :].repeat(len(label), 0)):
+                d = 1000 * (plan[:, :3] - label[:, :3])
+                row += [np.linalg.norm(d[9, :2]), abs(d[9, 2]),
+                        np.linalg.norm(d[49, :2]), abs(d[49, 2])]
+            errors.append(row)
+    approach = np.array(approach)
+    # Before the first press the expert's way is unambiguous (to the fixture, or the ink);
+    # later a Markov prior may not tell, e.g., which way a wiping pass goes next.
+    for name, e in (("all", np.array(errors)), ("before the first press",
+                                                np.array(errors)[approach])):
+        if not len(e):
+            continue
+        print(f"{name}: {len(e)} frames of {min(episodes, len(np.unique(chunks.episode)))} "
+              "episodes, predicted - label (mm), median [p90]; holding still - label beside:")
+        for k, row in enumerate(("slot 9 lateral", "slot 9 vertical", "slot 49 lateral",
+                                 "slot 49 vertical")):
+            print(f"  {row:17s} {np.median(e[:, k]):7.1f} [{np.percentile(e[:, k], 90):7.1f}]"
+                  f"   hold {np.median(e[:, k + 4]):7.1f} "
+                  f"[{np.percentile(e[:, k + 4], 90):7.1f}]")
 
 
 def pressed_turns(prior, chunks: DemoChunks, limit: int) -> None:
