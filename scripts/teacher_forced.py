@@ -17,7 +17,11 @@ predicted targets lie from the labels (issue 10's diagnosis, docs/prior.md "Sess
 - ``--whole N``: instead, every N-th frame of each episode from its start to its end: the
   distance of the chunk's slots 9 and 49 from the labels', laterally and vertically, in mm,
   beside the labels' distance from the state (the error of a plan to hold still), over all
-  frames and over those before the episode's first press (f_z > 2 N).
+  frames and over those before the episode's first press (f_z > 2 N). ``--samples K``
+  adds, on frames where the expert moves >= 20 mm across by slot 49, how often the chunk's
+  move points within 45 deg of the expert's, for the deterministic chunk and K chunks drawn
+  with SmolVLA's noise: a learnt two-way choice (which way a pass goes) shows in the draws
+  even where the deterministic chunk averages it away.
   Run on the training demonstrations and on held-out ones (``collect-demos --first-seed
   1000``), it tells fitting from generalizing (docs/prior.md, "Session 29": wiping).
 The decoder starts from x_1 = 0 (noise_scale 0), so the figures do not depend on a seed.
@@ -50,6 +54,9 @@ def main() -> None:
     parser.add_argument("--yaw-every", type=int, default=30, help="frames (30 a second)")
     parser.add_argument("--pressed-turns", type=int, default=0, metavar="N")
     parser.add_argument("--whole", type=int, default=0, metavar="N")
+    parser.add_argument("--samples", type=int, default=0, metavar="K",
+                        help="with --whole: also K chunks drawn with SmolVLA's noise (torch "
+                        "seed 0): how often their move points the expert's way")
     args = parser.parse_args()
     torch.set_num_threads(1)
     prior = PriorPolicy(args.prior, noise_scale=0.0)
@@ -58,7 +65,7 @@ def main() -> None:
         pressed_turns(prior, chunks, args.pressed_turns)
         return
     if args.whole:
-        whole_episodes(prior, chunks, args.episodes, args.whole)
+        whole_episodes(prior, chunks, args.episodes, args.whole, args.samples)
         return
     lateral, yaw = [], []
     for episode in np.unique(chunks.episode)[:args.episodes]:
@@ -93,8 +100,13 @@ def main() -> None:
         print(f"  label {label:6.1f}  predicted {predicted:6.1f}")
 
 
-def whole_episodes(prior, chunks: DemoChunks, episodes: int, every: int) -> None:
+def whole_episodes(prior, chunks: DemoChunks, episodes: int, every: int,
+                   samples: int = 0) -> None:
     errors = []  # per frame: lateral and vertical at slot 9, then at slot 49 (mm)
+    best = []  # per frame: whether each chunk (deterministic, then K draws) goes the expert's way
+    sampler = PriorPolicy(prior.checkpoint, noise_scale=1.0) if samples else None
+    if sampler is not None:
+        sampler.reset(0)
     approach = []  # whether the frame comes before the episode's first press (f_z > 2 N)
     for episode in np.unique(chunks.episode)[:episodes]:
         rows = np.flatnonzero(chunks.episode == episode)
@@ -114,6 +126,19 @@ def whole_episodes(prior, chunks: DemoChunks, episodes: int, every: int) -> None
                 row += [np.linalg.norm(d[9, :2]), abs(d[9, 2]),
                         np.linalg.norm(d[49, :2]), abs(d[49, 2])]
             errors.append(row)
+            if sampler is not None:
+                # A prior that has learnt a many-way choice (which stroke, which way a
+                # pass goes) can miss with its one deterministic chunk and still hold the
+                # expert's way among its draws; one that has not learnt it misses with all.
+                label, _ = chunks.chunk(i)
+                move = label[49, :2] - chunks.states[i, :2]
+                if np.linalg.norm(move) >= 0.02:
+                    draws = [from_model(sampler(observation(chunks, i)), chunks.states[i],
+                                        sampler.stats.action)[49, :2] - chunks.states[i, :2]
+                             for _ in range(samples)]
+                    best.append([_within_45(d, move) for d in [predicted[49, :2]
+                                                              - chunks.states[i, :2]]
+                                 + draws])
     approach = np.array(approach)
     # Before the first press the expert's way is unambiguous (to the fixture, or the ink);
     # later a Markov prior may not tell, e.g., which way a wiping pass goes next.
@@ -128,6 +153,18 @@ def whole_episodes(prior, chunks: DemoChunks, episodes: int, every: int) -> None
             print(f"  {row:17s} {np.median(e[:, k]):7.1f} [{np.percentile(e[:, k], 90):7.1f}]"
                   f"   hold {np.median(e[:, k + 4]):7.1f} "
                   f"[{np.percentile(e[:, k + 4], 90):7.1f}]")
+    if best:
+        b = np.array(best, dtype=float)
+        print(f"frames where the expert moves >= 20 mm across by slot 49: {len(b)}; the "
+              f"chunk's move by slot 49 within 45 deg of the expert's: deterministic "
+              f"{b[:, 0].mean():.0%}, {samples} drawn chunks {b[:, 1:].mean():.0%}, frames "
+              f"with at least one draw so {b[:, 1:].any(1).mean():.0%} (directions at "
+              "random: 25 %, and 1 - 0.75^K of the frames)")
+
+
+def _within_45(move: np.ndarray, reference: np.ndarray) -> bool:
+    norm = np.linalg.norm(move) * np.linalg.norm(reference)
+    return bool(norm > 0 and move @ reference / norm >= np.cos(np.pi / 4))
 
 
 def pressed_turns(prior, chunks: DemoChunks, limit: int) -> None:
