@@ -298,9 +298,13 @@ def make_executor(jobs: int, ray: str | None):
         return RayExecutor(ray, jobs)
     if jobs <= 1:
         return InlineExecutor()
+    import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    pool = ProcessPoolExecutor(max_workers=jobs)
+    # Spawned, not forked: a fork copies whatever locks the caller's threads (torch's, a
+    # gRPC server's, a test suite's) held at that moment, and the tiny plan hung so inside
+    # the full test suite (session 29) while it passed alone.
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
     pool.capacity = 2 * jobs
     return pool
 

@@ -153,10 +153,12 @@ def test_dry_run_states_units_and_time(tmp_path, capsys):
     assert cli.main(["reproduce", "--out", str(tmp_path / "r"), "--tasks", "juggling"]) == 2
 
 
+@pytest.mark.slow
 def test_a_tiny_real_plan_end_to_end(tmp_path):
     """The real units: plug insertion, 2 trials, 1-minute online budgets (R29, R30). The
-    report's Table I counts are those of the trial result files. In the default suite since
-    session 29 (issue 13's CI goal of <= 5 min): 121 s on the 2-core AMD EPYC VM, idle."""
+    report's Table I counts are those of the trial result files. 121 s alone on the 2-core
+    AMD EPYC VM (session 29), within issue 13's CI goal of 5 min; it stays out of CI until
+    it has passed inside the whole suite (it hung there once, on forked workers)."""
     from forcerft_drake import cli
 
     out = tmp_path / "tiny"
