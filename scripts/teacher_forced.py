@@ -103,7 +103,7 @@ def main() -> None:
 def whole_episodes(prior, chunks: DemoChunks, episodes: int, every: int,
                    samples: int = 0) -> None:
     errors = []  # per frame: lateral and vertical at slot 9, then at slot 49 (mm)
-    best = []  # per frame: whether each chunk (deterministic, then K draws) goes the expert's way
+    directions = []  # per frame: whether each chunk (deterministic, K draws) goes the expert's way
     sampler = PriorPolicy(prior.checkpoint, noise_scale=1.0) if samples else None
     if sampler is not None:
         sampler.reset(0)
@@ -114,8 +114,8 @@ def whole_episodes(prior, chunks: DemoChunks, episodes: int, every: int,
         first_press = rows[pressed[0]] if len(pressed) else rows[-1] + 1
         for i in rows[::every]:
             approach.append(i < first_press)
-            predicted = from_model(prior(observation(chunks, i)), chunks.states[i],
-                                   prior.stats.action)
+            obs = observation(chunks, i)
+            predicted = from_model(prior(obs), chunks.states[i], prior.stats.action)
             label, _ = chunks.chunk(i)
             row = []
             # Beside each error, the label's own move from the state: the error of a prior
@@ -130,15 +130,13 @@ def whole_episodes(prior, chunks: DemoChunks, episodes: int, every: int,
                 # A prior that has learnt a many-way choice (which stroke, which way a
                 # pass goes) can miss with its one deterministic chunk and still hold the
                 # expert's way among its draws; one that has not learnt it misses with all.
-                label, _ = chunks.chunk(i)
                 move = label[49, :2] - chunks.states[i, :2]
                 if np.linalg.norm(move) >= 0.02:
-                    draws = [from_model(sampler(observation(chunks, i)), chunks.states[i],
-                                        sampler.stats.action)[49, :2] - chunks.states[i, :2]
-                             for _ in range(samples)]
-                    best.append([_within_45(d, move) for d in [predicted[49, :2]
-                                                              - chunks.states[i, :2]]
-                                 + draws])
+                    plans = [predicted] + [from_model(sampler(obs), chunks.states[i],
+                                                      sampler.stats.action)
+                                           for _ in range(samples)]
+                    directions.append([_within_45(plan[49, :2] - chunks.states[i, :2], move)
+                                       for plan in plans])
     approach = np.array(approach)
     # Before the first press the expert's way is unambiguous (to the fixture, or the ink);
     # later a Markov prior may not tell, e.g., which way a wiping pass goes next.
@@ -153,8 +151,8 @@ def whole_episodes(prior, chunks: DemoChunks, episodes: int, every: int,
             print(f"  {row:17s} {np.median(e[:, k]):7.1f} [{np.percentile(e[:, k], 90):7.1f}]"
                   f"   hold {np.median(e[:, k + 4]):7.1f} "
                   f"[{np.percentile(e[:, k + 4], 90):7.1f}]")
-    if best:
-        b = np.array(best, dtype=float)
+    if directions:
+        b = np.array(directions, dtype=float)
         print(f"frames where the expert moves >= 20 mm across by slot 49: {len(b)}; the "
               f"chunk's move by slot 49 within 45 deg of the expert's: deterministic "
               f"{b[:, 0].mean():.0%}, {samples} drawn chunks {b[:, 1:].mean():.0%}, frames "
