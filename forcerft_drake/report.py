@@ -183,36 +183,54 @@ def _at_entry(result: dict) -> bool | None:
     return height >= entry - ENTRY_TOLERANCE
 
 
+def record_digest(record, bound: dict | None) -> dict:
+    """What the report reads off one trial's record, small enough to keep in the trial's
+    result file (``record_digest``), so that a reproduction committed without its MCAP
+    files still says why: per autonomous decision, how much of R16's bound the residual used
+    (its largest axis over c_res) and the lateral shift that gave the command in mm; and the
+    median contact force over the episode's last second. Rounded to 4 decimals, far below
+    what the report prints, so a digest and its record give the same report."""
+    autonomous = [d for d in record.decisions if d.get("mode") == "autonomous"]
+    digest: dict = {"decisions": len(autonomous), "last_second_force": None}
+    if bound is not None:
+        c_res, mm = bound["c_res"], bound["translation_mm"]
+        uses = [[abs(v) / c_res for v in d["residual"][:6]] for d in autonomous]
+        digest["use"] = [round(max(u), 4) for u in uses]
+        digest["lateral_mm"] = [round(math.hypot(u[0] * mm[0], u[1] * mm[1]), 4)
+                                for u in uses]
+    if record.decisions:
+        end = record.decisions[-1]["t_feedback"]
+        digest["last_second_force"] = round(statistics.median(
+            math.hypot(*d["w"][:3]) for d in record.decisions
+            if d["t_feedback"] >= end - LAST_SECOND), 4)
+    return digest
+
+
 def _record_facts(out: Path, results: list[dict], bound: dict | None) -> dict:
-    """From the trials' MCAP records: how much of R16's bound the residual used (per
-    autonomous decision, its largest axis over c_res), the lateral shift it gave the
-    command, and the failures' contact force over their last second."""
+    """From the trials' record digests (their own, or their MCAP records read now): how much
+    of R16's bound the residual used, the lateral shift it gave the command, and the
+    failures' contact force over their last second."""
     from forcerft_drake.records import RecordError, read_episode
 
     facts = {"records": 0, "use": [], "lateral_mm": [], "at_bound": 0, "decisions": 0,
              "force": []}
     for result in results:
-        if not result.get("record"):
-            continue
-        try:
-            record = read_episode(out / result["record"])
-        except (RecordError, OSError):
-            continue
+        digest = result.get("record_digest")
+        if digest is None or (bound is not None and "use" not in digest):
+            if not result.get("record"):
+                continue
+            try:
+                digest = record_digest(read_episode(out / result["record"]), bound)
+            except (RecordError, OSError):
+                continue
         facts["records"] += 1
-        autonomous = [d for d in record.decisions if d.get("mode") == "autonomous"]
         if bound is not None:
-            c_res, mm = bound["c_res"], bound["translation_mm"]
-            for d in autonomous:
-                use = [abs(v) / c_res for v in d["residual"][:6]]
-                facts["use"].append(max(use))
-                facts["at_bound"] += max(use) >= AT_BOUND
-                facts["lateral_mm"].append(math.hypot(use[0] * mm[0], use[1] * mm[1]))
-            facts["decisions"] += len(autonomous)
-        if not result["success"] and record.decisions:
-            end = record.decisions[-1]["t_feedback"]
-            last = [math.hypot(*d["w"][:3]) for d in record.decisions
-                    if d["t_feedback"] >= end - LAST_SECOND]
-            facts["force"].append(statistics.median(last))
+            facts["use"] += digest["use"]
+            facts["lateral_mm"] += digest["lateral_mm"]
+            facts["at_bound"] += sum(u >= AT_BOUND for u in digest["use"])
+            facts["decisions"] += digest["decisions"]
+        if not result["success"] and digest["last_second_force"] is not None:
+            facts["force"].append(digest["last_second_force"])
     return facts
 
 

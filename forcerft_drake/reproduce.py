@@ -106,21 +106,28 @@ def curve_checkpoints(online_result: dict) -> list[str]:
 
 def plan(config: ReproduceConfig, done: dict[str, dict]) -> list[Unit]:
     """Every unit of the protocol that is known now: the trials of an online variant appear
-    once its run is done (their checkpoints are named by it)."""
+    once its run is done (their checkpoints are named by it).
+
+    The order is the order of submission. Task by task (so that a session-by-session run
+    finishes tasks in turn), the online runs come first: each is the head of the longest
+    chain (a run about 40 times a trial's cost, then the trials of its actors), so starting
+    them before the prior trials shortens the wall time whenever the workers outnumber the
+    runs, and gives the task's ForceRFT actor soonest."""
     seeds = range(config.first_seed, config.first_seed + config.trials)
     units: list[Unit] = []
     for task in config.tasks:
+        runs = [Unit("online", task, v) for v in online_variants(config, task)]
+        units += runs
         units += [Unit("trial", task, m, s) for m in PRIOR_METHODS for s in seeds]
-        for variant in online_variants(config, task):
-            online = Unit("online", task, variant)
-            units.append(online)
+        for online in runs:
             result = done.get(online.id)
             if result is None:
                 continue
             checkpoints = [FINAL]
-            if config.curve and variant == "forcerft":
+            if config.curve and online.method == "forcerft":
                 checkpoints += curve_checkpoints(result)
-            units += [Unit("trial", task, variant, s, c) for c in checkpoints for s in seeds]
+            units += [Unit("trial", task, online.method, s, c)
+                      for c in checkpoints for s in seeds]
     return units
 
 
@@ -180,7 +187,8 @@ def scenario_residual_bound(config: ReproduceConfig, task: str) -> dict | None:
 
 def _run_trial(unit: Unit, config: ReproduceConfig, out: Path) -> dict:
     from forcerft_drake.episode import run_episode
-    from forcerft_drake.records import PART_SUFFIX
+    from forcerft_drake.records import PART_SUFFIX, read_episode
+    from forcerft_drake.report import record_digest
     from forcerft_drake.scenario import load_scenario
 
     overrides = {"controller": unit.method if unit.method in PRIOR_METHODS else "force_prior"}
@@ -200,6 +208,9 @@ def _run_trial(unit: Unit, config: ReproduceConfig, out: Path) -> dict:
     # Relative, so the result is the same on every executor and the directory can move.
     data["record"] = record.relative_to(out).as_posix()
     data["residual_bound"] = residual_bound_summary(bundle.prior.stats.action.std)
+    # The report's facts from the record, kept beside it: a reproduction whose MCAP files
+    # are not kept (they are ~0.3 MB a trial) still says why.
+    data["record_digest"] = record_digest(read_episode(record), data["residual_bound"])
     return {**data, "timing": timing}
 
 

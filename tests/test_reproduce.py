@@ -60,6 +60,12 @@ def test_the_plan_grows_as_online_runs_finish():
     assert len(trials) == 2 * 3  # SmolVLA-SFT and the force prior: 3 seeds each
     assert {u.method for u in units if u.kind == "online"} == {
         "forcerft", "residual-imitation", "no-dw", "no-wrist"}  # Table I + Table II
+    # The online runs head the longest chains: they are submitted before the task's trials.
+    assert [u.kind for u in units] == ["online"] * 4 + ["trial"] * 6
+    two = ReproduceConfig(**{**TINY.__dict__, "tasks": ["ring_on_peg", "plug_insertion"]})
+    assert [(u.task, u.kind) for u in plan(two, {})] == (
+        [("ring_on_peg", "online")] * 2 + [("ring_on_peg", "trial")] * 6
+        + [("plug_insertion", "online")] * 4 + [("plug_insertion", "trial")] * 6)
     online = Unit("online", "plug_insertion", "forcerft")
     done = {online.id: fake_runner(online, TINY, None)}
     grown = plan(TINY, done)
@@ -153,12 +159,11 @@ def test_dry_run_states_units_and_time(tmp_path, capsys):
     assert cli.main(["reproduce", "--out", str(tmp_path / "r"), "--tasks", "juggling"]) == 2
 
 
-@pytest.mark.slow
 def test_a_tiny_real_plan_end_to_end(tmp_path):
     """The real units: plug insertion, 2 trials, 1-minute online budgets (R29, R30). The
     report's Table I counts are those of the trial result files. 121 s alone on the 2-core
-    AMD EPYC VM (session 29), within issue 13's CI goal of 5 min; it stays out of CI until
-    it has passed inside the whole suite (it hung there once, on forked workers)."""
+    AMD EPYC VM (session 29), within issue 13's CI goal of 5 min; in the default suite since
+    session 30, its workers spawned (forked ones hung there once, on inherited locks)."""
     from forcerft_drake import cli
 
     out = tmp_path / "tiny"
@@ -178,8 +183,11 @@ def test_a_tiny_real_plan_end_to_end(tmp_path):
 
     for result in done.values():
         if result["unit"]["kind"] == "trial":
-            assert read_episode(out / result["record"]).decisions
+            record = read_episode(out / result["record"])
+            assert record.decisions
             assert result["residual_bound"]["c_res"] > 0
+            assert result["record_digest"]["decisions"] == sum(
+                d["mode"] == "autonomous" for d in record.decisions)
     if "### Where the order does not hold, and why" in report:
         assert "trials have no records" not in report
     assert cli.main(argv) == 0  # a second call finds everything done
@@ -383,7 +391,13 @@ def test_a_trial_unit_writes_its_record_and_the_residual_bound(tmp_path, monkeyp
     seen = {}
 
     def fake_run(scenario, seed, record_path=None, **_):
+        from forcerft_drake.records import write_record
+
         seen["path"] = record_path
+        decisions = [{"index": i, "t_selection": 0.1 * i, "t_feedback": 0.1 * i,
+                      "mode": "autonomous", "residual": [0.025, 0.05, 0.0, 0.0, 0.0, 0.0],
+                      "w": [0.0, 3.0, 4.0, 0.0, 0.0, 0.0]} for i in range(20)]
+        write_record(record_path, decisions, [], {"t": 2.0, "terminal": "timeout"})
 
         class Result:
             def to_dict(self):
@@ -412,3 +426,34 @@ def test_a_trial_unit_writes_its_record_and_the_residual_bound(tmp_path, monkeyp
     # c_res = min(0.1, 1 mm / 20 mm) = 0.05: 0.6, 0.3 and 1.0 mm per translation axis.
     assert result["residual_bound"]["c_res"] == pytest.approx(0.05)
     assert result["residual_bound"]["translation_mm"] == pytest.approx([0.6, 0.3, 1.0])
+    # The report's facts from the record travel in the result (half of c_res on x, all of
+    # it on y: 0.3 and 0.3 mm; 5 N over the last second).
+    digest = result["record_digest"]
+    assert digest["decisions"] == 20 and digest["last_second_force"] == pytest.approx(5.0)
+    assert digest["use"] == [1.0] * 20
+    assert digest["lateral_mm"] == [pytest.approx(0.4243, abs=1e-4)] * 20
+
+
+def test_a_record_digest_says_what_its_record_says(tmp_path):
+    """R20: a committed reproduction keeps each trial's record digest in its result file, not
+    its MCAP record; the report it renders is the same."""
+    import shutil
+
+    from forcerft_drake.records import read_episode
+    from forcerft_drake.report import _bound, record_digest
+
+    config = ReproduceConfig(tasks=["plug_insertion", "ring_on_peg"], trials=30,
+                             curve=False, ablations=False)
+    out, done = _hand_made(tmp_path)
+    from_records = write_report(out, config, done).read_text()
+    ring = [r for r in done.values() if r["unit"]["task"] == "ring_on_peg"]
+    bound = _bound(config, "ring_on_peg", ring)
+    for result in ring:
+        if result.get("record"):
+            result["record_digest"] = record_digest(read_episode(out / result["record"]),
+                                                    bound)
+    shutil.rmtree(out / "records")
+    from_digests = write_report(out, config, done).read_text()
+    assert "residual used a median 50 % of its bound" in from_digests
+    assert from_digests == from_records
+
