@@ -19,6 +19,8 @@ was finished cleanly, so an interrupted episode never looks complete.
 from __future__ import annotations
 
 import json
+import math
+import statistics
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -202,3 +204,31 @@ def write_record(path: str | Path, decisions: list[dict], segments: list[dict],
         os.fsync(stream.fileno())
     os.replace(part, path)
     return path
+
+
+LAST_SECOND = 1.0  # s: a failure's contact force is read over its last second
+
+
+def record_digest(record: EpisodeRecord, bound: dict | None) -> dict:
+    """What the reproduction's report reads off one trial's record, small enough to keep in
+    the trial's result file (``record_digest``), so that a reproduction committed without
+    its MCAP files still says why (R20): per autonomous decision, how much of R16's bound
+    the residual used (its largest axis over c_res; ``bound`` as
+    ``reproduce.residual_bound_summary`` gives it) and the lateral shift that gave the
+    command in mm; and the median contact force over the episode's last second. Rounded to
+    4 decimals, far below what the report prints, so a digest and its record give the same
+    report."""
+    autonomous = [d for d in record.decisions if d.get("mode") == "autonomous"]
+    digest: dict = {"decisions": len(autonomous), "last_second_force": None}
+    if bound is not None:
+        c_res, mm = bound["c_res"], bound["translation_mm"]
+        uses = [[abs(v) / c_res for v in d["residual"][:6]] for d in autonomous]
+        digest["use"] = [round(max(u), 4) for u in uses]
+        digest["lateral_mm"] = [round(math.hypot(u[0] * mm[0], u[1] * mm[1]), 4)
+                                for u in uses]
+    if record.decisions:
+        end = record.decisions[-1]["t_feedback"]
+        digest["last_second_force"] = round(statistics.median(
+            math.hypot(*d["w"][:3]) for d in record.decisions
+            if d["t_feedback"] >= end - LAST_SECOND), 4)
+    return digest

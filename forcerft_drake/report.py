@@ -36,7 +36,6 @@ OFFSET_KEYS = {"plug_offset_xy": "plug_bottom_height", "ring_offset_xy": "ring_b
 RESTING = {"plug_insertion": "on the socket's rim", "ring_on_peg": "on the peg's top"}
 ENTRY_TOLERANCE = 1e-3  # m: a failure this close to the entry height never went in
 AT_BOUND = 0.95  # a residual axis at this fraction of c_res counts as at the bound
-LAST_SECOND = 1.0  # s: the failures' contact force is read over their last second
 
 
 def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
@@ -183,34 +182,11 @@ def _at_entry(result: dict) -> bool | None:
     return height >= entry - ENTRY_TOLERANCE
 
 
-def record_digest(record, bound: dict | None) -> dict:
-    """What the report reads off one trial's record, small enough to keep in the trial's
-    result file (``record_digest``), so that a reproduction committed without its MCAP
-    files still says why: per autonomous decision, how much of R16's bound the residual used
-    (its largest axis over c_res) and the lateral shift that gave the command in mm; and the
-    median contact force over the episode's last second. Rounded to 4 decimals, far below
-    what the report prints, so a digest and its record give the same report."""
-    autonomous = [d for d in record.decisions if d.get("mode") == "autonomous"]
-    digest: dict = {"decisions": len(autonomous), "last_second_force": None}
-    if bound is not None:
-        c_res, mm = bound["c_res"], bound["translation_mm"]
-        uses = [[abs(v) / c_res for v in d["residual"][:6]] for d in autonomous]
-        digest["use"] = [round(max(u), 4) for u in uses]
-        digest["lateral_mm"] = [round(math.hypot(u[0] * mm[0], u[1] * mm[1]), 4)
-                                for u in uses]
-    if record.decisions:
-        end = record.decisions[-1]["t_feedback"]
-        digest["last_second_force"] = round(statistics.median(
-            math.hypot(*d["w"][:3]) for d in record.decisions
-            if d["t_feedback"] >= end - LAST_SECOND), 4)
-    return digest
-
-
 def _record_facts(out: Path, results: list[dict], bound: dict | None) -> dict:
     """From the trials' record digests (their own, or their MCAP records read now): how much
     of R16's bound the residual used, the lateral shift it gave the command, and the
     failures' contact force over their last second."""
-    from forcerft_drake.records import RecordError, read_episode
+    from forcerft_drake.records import RecordError, read_episode, record_digest
 
     facts = {"records": 0, "use": [], "lateral_mm": [], "at_bound": 0, "decisions": 0,
              "force": []}

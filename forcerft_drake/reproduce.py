@@ -187,8 +187,7 @@ def scenario_residual_bound(config: ReproduceConfig, task: str) -> dict | None:
 
 def _run_trial(unit: Unit, config: ReproduceConfig, out: Path) -> dict:
     from forcerft_drake.episode import run_episode
-    from forcerft_drake.records import PART_SUFFIX, read_episode
-    from forcerft_drake.report import record_digest
+    from forcerft_drake.records import PART_SUFFIX, read_episode, record_digest
     from forcerft_drake.scenario import load_scenario
 
     overrides = {"controller": unit.method if unit.method in PRIOR_METHODS else "force_prior"}

@@ -439,8 +439,8 @@ def test_a_record_digest_says_what_its_record_says(tmp_path):
     its MCAP record; the report it renders is the same."""
     import shutil
 
-    from forcerft_drake.records import read_episode
-    from forcerft_drake.report import _bound, record_digest
+    from forcerft_drake.records import read_episode, record_digest
+    from forcerft_drake.report import _bound
 
     config = ReproduceConfig(tasks=["plug_insertion", "ring_on_peg"], trials=30,
                              curve=False, ablations=False)
