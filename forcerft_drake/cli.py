@@ -397,6 +397,13 @@ def _units_code(out: Path) -> list[str] | None:
     return json.loads(path.read_text())["versions"] if path.is_file() else None
 
 
+def cmd_export_actor(args) -> int:
+    from forcerft_drake.rl.checkpoints import export_actor
+
+    print(f"export-actor: {export_actor(args.source, args.out)}")
+    return 0
+
+
 def cmd_reproduce(args) -> int:
     from tqdm import tqdm
 
@@ -415,6 +422,14 @@ def cmd_reproduce(args) -> int:
         report = write_report(out, config, done, _failed_units(out),
                               units_code=_units_code(out))
         print(f"reproduce: rendered {report} from {len(done)} unit files; ran nothing")
+        return 0
+    if args.archive:
+        kept = reproduce.archive(out, Path(args.archive))
+        unfinished = (f"; unfinished online runs left out (started again by a call on the "
+                      f"archive): {', '.join(kept['unfinished'])}" if kept["unfinished"] else "")
+        print(f"reproduce: archived {kept['units']} unit files, {len(kept['online_runs'])} "
+              f"finished online runs and {kept['actors']} new actors to {args.archive}"
+              f"{unfinished}")
         return 0
     unknown = sorted(set(args.tasks) - set(reproduce.TASKS))
     if unknown:
@@ -697,6 +712,15 @@ def build_parser() -> argparse.ArgumentParser:
     online.add_argument("--quiet", action="store_true")
     online.set_defaults(func=cmd_online)
 
+    export = sub.add_parser(
+        "export-actor", help="the residual actor of an online checkpoint, alone",
+        description="Write the residual actor of an online checkpoint (or of a run "
+        "directory's latest) to a new directory, without the critics and optimizers: about "
+        "0.3 MB, loaded by --actor and the key actor.checkpoint as the checkpoint is.")
+    export.add_argument("source", help="online checkpoint or run directory")
+    export.add_argument("--out", required=True, help="new directory (never overwritten)")
+    export.set_defaults(func=cmd_export_actor)
+
     rep = sub.add_parser(
         "reproduce", help="the paper's protocol (R28-R31): Table I, Table II, curves",
         description="Run the evaluation protocol as one resumable pipeline: for every task "
@@ -723,6 +747,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--report-only", action="store_true", help="re-render DIR/report.md "
                      "and its figures from DIR's unit files and records with DIR's own "
                      "settings (plan.json); run nothing")
+    rep.add_argument("--archive", metavar="DEST", help="copy DIR to DEST without its MCAP "
+                     "records and learner checkpoints (units, report, metrics, the actors its "
+                     "trials evaluate), to keep it or continue it elsewhere; run nothing")
     rep.add_argument("--quiet", action="store_true")
     rep.set_defaults(func=cmd_reproduce)
 

@@ -408,6 +408,65 @@ def execute(out: Path, config: ReproduceConfig, executor, runner=run_unit,
     return {"done": len(done), "failed": len(failed), "blocked": len(blocked)}
 
 
+def archive(out: Path, dest: Path) -> dict:
+    """Copy reproduction ``out`` to ``dest`` without its bulky files, so that it can be kept
+    (committed) and continued elsewhere: the plan, the code versions, every unit result file
+    (each trial's carries its record's digest), the report and figures; of every finished
+    online run its metrics and, as actors alone (``export_actor``), the checkpoints its
+    trials evaluate. Left out: the MCAP records (0.3 MB a trial) and the learner's full
+    checkpoints. An unfinished online run is left out too: a call on the archive starts it
+    again from its beginning (the same seeds, so the same run). ``dest`` may be an earlier
+    archive of the same plan, which is brought up to date; anything else is refused.
+    Returns what was kept."""
+    import shutil
+
+    from forcerft_drake.rl.checkpoints import CHECKPOINTS, export_actor
+
+    out, dest = Path(out), Path(dest)
+    saved = out / PLAN_FILE
+    if not saved.is_file():
+        raise ForceRFTError(f"--archive: {out} holds no reproduction (no {PLAN_FILE})")
+    config = ReproduceConfig(**json.loads(saved.read_text()))
+    if (dest / PLAN_FILE).is_file():
+        if (dest / PLAN_FILE).read_text() != saved.read_text():
+            raise ForceRFTError(f"--archive: {dest} archives a reproduction with other "
+                                "settings; use a new directory")
+    elif dest.exists() and any(dest.iterdir()):
+        raise ForceRFTError(f"--archive: {dest} exists and is not an archive of {out}")
+    (dest / UNITS).mkdir(parents=True, exist_ok=True)
+    # First, so that an archive cut short is still recognised, and completed by a new call.
+    write_atomic(dest / PLAN_FILE, saved.read_text())
+    for name in (CODE_FILE, "report.md"):
+        if (out / name).is_file():
+            write_atomic(dest / name, (out / name).read_text())
+    if (out / "figures").is_dir():
+        shutil.copytree(out / "figures", dest / "figures", dirs_exist_ok=True)
+    for path in sorted((out / UNITS).glob("*.json")):
+        write_atomic(dest / UNITS / path.name, path.read_text())
+    done = load_done(out)
+    kept = {"units": len(done), "online_runs": [], "actors": 0, "unfinished": []}
+    for unit in plan(config, done):
+        if unit.kind == "online":
+            if unit.id in done:
+                run = out / ONLINE / unit.task / unit.method
+                run_dest = dest / ONLINE / unit.task / unit.method
+                (run_dest / CHECKPOINTS).mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(run / "metrics.jsonl", run_dest / "metrics.jsonl")
+                shutil.copyfile(run / CHECKPOINTS / "latest", run_dest / CHECKPOINTS / "latest")
+                kept["online_runs"].append(unit.id)
+            elif (out / ONLINE / unit.task / unit.method).exists():
+                kept["unfinished"].append(unit.id)
+            continue
+        if not unit.checkpoint:
+            continue
+        name = done[unit.depends_on]["final"] if unit.checkpoint == FINAL else unit.checkpoint
+        target = dest / ONLINE / unit.task / unit.method / CHECKPOINTS / name
+        if not target.exists():
+            export_actor(out / ONLINE / unit.task / unit.method / CHECKPOINTS / name, target)
+            kept["actors"] += 1
+    return kept
+
+
 # -- the plan on paper -----------------------------------------------------------------------
 # Measured on this project's 2-core Xeon (README "Measured figures"): a prior trial runs at a
 # real-time factor of about 1 (54.5 s a plug episode over 10 seeds), a 30-minute online run

@@ -84,6 +84,31 @@ def test_r27_schedule_in_the_loop(straight):
         assert torch.equal(value, weights[key])
 
 
+def test_an_exported_actor_is_the_checkpoint_s_actor_alone(tmp_path, straight):
+    """R30's trained actor as it ships (models/actors/) and as a kept reproduction holds it:
+    the actor's weights and the checkpoint's config, nothing of the learner."""
+    from forcerft_drake import cli
+    from forcerft_drake.rl.checkpoints import export_actor
+
+    dest = export_actor(straight.out, tmp_path / "actor")
+    assert set(torch.load(dest / "state.pt", weights_only=False)) == {"actor"}
+    weights, mask = load_actor(dest)
+    assert mask == "full"
+    for key, value in straight.learner.actor.state_dict().items():
+        assert torch.equal(value, weights[key])
+    latest = (straight.out / "checkpoints" / "latest").read_text().strip()
+    assert (dest / "config.json").read_text() == (
+        straight.out / "checkpoints" / latest / "config.json").read_text()
+    assert (dest / "state.pt").stat().st_size < (
+        straight.out / "checkpoints" / latest / "state.pt").stat().st_size / 3
+    with pytest.raises(ForceRFTError, match="exists; not overwritten"):
+        export_actor(straight.out, dest)
+    with pytest.raises(ForceRFTError, match="not an online checkpoint"):
+        export_actor(tmp_path, tmp_path / "other")
+    assert not (tmp_path / "other").exists()
+    assert cli.main(["export-actor", str(straight.out), "--out", str(dest)]) == 2
+
+
 def test_same_seed_same_weights_and_resume_after_a_crash(tmp_path, straight):
     again = OnlineRun(_config(), tmp_path / "b", STATS, SyntheticRunner())
     again.run()

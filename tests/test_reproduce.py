@@ -457,3 +457,66 @@ def test_a_record_digest_says_what_its_record_says(tmp_path):
     assert "residual used a median 50 % of its bound" in from_digests
     assert from_digests == from_records
 
+
+
+def test_an_archive_keeps_what_continues_the_reproduction(tmp_path):
+    """A reproduction kept without its records and learner checkpoints (`--archive`): every
+    unit file, each finished run's metrics and the actors its trials evaluate (alone); an
+    unfinished run is left out. A call on the archive runs only what was not done, and the
+    trials it runs load their actors from it."""
+    import torch
+
+    from forcerft_drake import cli
+    from forcerft_drake.errors import ForceRFTError
+    from forcerft_drake.rl.checkpoints import load_actor
+
+    def runner(unit, config, out):
+        result = fake_runner(unit, config, out)
+        if unit.kind == "online":
+            run = out / "online" / unit.task / unit.method
+            for name, _ in result["checkpoints"]:
+                (run / "checkpoints" / name).mkdir(parents=True)
+                torch.save({"actor": {"w": torch.ones(2)}, "critics": {"w": torch.ones(9)}},
+                           run / "checkpoints" / name / "state.pt")
+                (run / "checkpoints" / name / "config.json").write_text(
+                    json.dumps({"variant": unit.method}))
+            (run / "checkpoints" / "latest").write_text(result["final"])
+            (run / "metrics.jsonl").write_text("{}\n")
+            if unit.method == "no-dw":
+                raise RuntimeError("killed mid-run")  # its directory stays, unfinished
+        elif unit.checkpoint:
+            load_actor(reproduce._checkpoint_dir(out, unit))  # the actor must be there
+        return result
+
+    out, kept = tmp_path / "rep", tmp_path / "kept"
+    reproduce.start(out, TINY)
+    execute(out, TINY, make_executor(1, None), runner=runner, log=lambda m: None)
+    (out / "records").mkdir()
+    (out / "records" / "trial.mcap").write_bytes(b"x" * 1000)
+    assert cli.main(["reproduce", "--out", str(out), "--archive", str(kept)]) == 0
+    assert _results(kept) == _results(out)
+    assert not (kept / "records").exists()
+    final = kept / "online" / "plug_insertion" / "forcerft" / "checkpoints"
+    # The final actor and the curve's two (512 and 1010 cycles); not the 0- and 1400-cycle ones.
+    assert sorted(p.name for p in final.iterdir()) == [
+        "cycle_0000512_ep_00010", "cycle_0001010_ep_00015", "cycle_0001400_ep_00017",
+        "latest"]
+    assert set(torch.load(final / "cycle_0000512_ep_00010" / "state.pt",
+                          weights_only=False)) == {"actor"}
+    assert not (kept / "online" / "plug_insertion" / "no-dw").exists()
+    assert cli.main(["reproduce", "--out", str(out), "--archive", str(kept)]) == 0  # again
+    calls = []
+
+    def restarted(unit, config, out):  # the killed run, this time to its end
+        calls.append(unit.id)
+        return runner(unit, config, out) if unit.method != "no-dw" else fake_runner(
+            unit, config, out)
+
+    counts = execute(kept, TINY, make_executor(1, None), runner=restarted, log=lambda m: None)
+    assert counts == {"done": len(_results(out)) + 1 + 3, "failed": 0, "blocked": 0}
+    assert calls == ["online__plug_insertion__no-dw"] + [
+        f"trial__plug_insertion__no-dw@final__{s}" for s in (1000, 1001, 1002)]
+    with pytest.raises(ForceRFTError, match="other settings"):
+        other = ReproduceConfig(**{**TINY.__dict__, "trials": 4})
+        reproduce.start(tmp_path / "x", other)
+        reproduce.archive(tmp_path / "x", kept)

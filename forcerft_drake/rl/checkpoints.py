@@ -67,12 +67,18 @@ def load_learner_state(root: Path, learner, config: dict) -> dict:
     return state
 
 
-def load_actor(path) -> tuple[dict, str]:
-    """The residual actor of an online checkpoint (or of a run directory's ``latest``) and
-    the input mask of its variant, for ``forcerft run/evaluate --actor``."""
+def checkpoint_dir(path) -> Path:
+    """``path`` itself, or the checkpoint a run directory's ``latest`` names."""
     path = Path(path)
     if (path / CHECKPOINTS / "latest").is_file():
         path = path / CHECKPOINTS / (path / CHECKPOINTS / "latest").read_text().strip()
+    return path
+
+
+def load_actor(path) -> tuple[dict, str]:
+    """The residual actor of an online checkpoint (or of a run directory's ``latest``) and
+    the input mask of its variant, for ``forcerft run/evaluate --actor``."""
+    path = checkpoint_dir(path)
     if not (path / "state.pt").is_file() or not (path / "config.json").is_file():
         raise ForceRFTError(f"{path}: not an online checkpoint (no state.pt and config.json)")
     try:
@@ -83,3 +89,28 @@ def load_actor(path) -> tuple[dict, str]:
     if variant not in VARIANTS:
         raise ForceRFTError(f"{path}: unknown variant {variant!r}")
     return actor, VARIANTS[variant]["mask"]
+
+
+def export_actor(source, dest) -> Path:
+    """Write the residual actor of checkpoint ``source`` (or of a run directory's
+    ``latest``) alone to the new directory ``dest``: ``state.pt`` with only ``actor`` (about
+    0.3 MB, where the learner's checkpoint is 3-4 MB with its critics and optimizers) and the
+    checkpoint's ``config.json`` unchanged. ``load_actor`` reads it as it reads the
+    checkpoint, so it is what a trained actor ships as (models/actors/) and what a kept
+    reproduction evaluates. Written to a temporary directory and renamed; an existing
+    ``dest`` is refused, never overwritten."""
+    source, dest = checkpoint_dir(source), Path(dest)
+    actor, _ = load_actor(source)  # refuses what is not an online checkpoint
+    if dest.exists():
+        raise ForceRFTError(f"{dest}: exists; not overwritten")
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dest.with_name(f".{dest.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    torch.save({"actor": actor}, tmp / "state.pt")
+    shutil.copyfile(source / "config.json", tmp / "config.json")
+    with open(tmp / "state.pt", "rb") as handle:
+        os.fsync(handle.fileno())
+    os.replace(tmp, dest)
+    return dest
+
