@@ -108,26 +108,35 @@ def plan(config: ReproduceConfig, done: dict[str, dict]) -> list[Unit]:
     """Every unit of the protocol that is known now: the trials of an online variant appear
     once its run is done (their checkpoints are named by it).
 
-    The order is the order of submission. Task by task (so that a session-by-session run
-    finishes tasks in turn), the online runs come first: each is the head of the longest
-    chain (a run about 40 times a trial's cost, then the trials of its actors), so starting
-    them before the prior trials shortens the wall time whenever the workers outnumber the
-    runs, and gives the task's ForceRFT actor soonest."""
+    The order is the order of submission, task by task (so that a run that goes session
+    by session finishes tasks in turn). Within a task: Table I's online runs first (each
+    heads the longest chain, a run some 40 trials long and then the trials of its actor),
+    then the trials of their final actors (ForceRFT's first), the priors' trials, ForceRFT's
+    curve, and last Table II's runs and their trials. On two workers this gives a task's
+    Table I, its headline, in one stretch; on a cluster (twice as many units submitted as
+    CPUs) every run still starts among the first."""
     seeds = range(config.first_seed, config.first_seed + config.trials)
     units: list[Unit] = []
+
+    def trials_of(online: Unit, curve: bool = False) -> list[Unit]:
+        result = done.get(online.id)
+        if result is None:
+            return []
+        checkpoints = curve_checkpoints(result) if curve else [FINAL]
+        return [Unit("trial", online.task, online.method, s, c)
+                for c in checkpoints for s in seeds]
+
     for task in config.tasks:
-        runs = [Unit("online", task, v) for v in online_variants(config, task)]
+        runs = [Unit("online", task, v) for v in TABLE1_VARIANTS]
         units += runs
+        for online in sorted(runs, key=lambda u: u.method != "forcerft"):
+            units += trials_of(online)
         units += [Unit("trial", task, m, s) for m in PRIOR_METHODS for s in seeds]
-        for online in runs:
-            result = done.get(online.id)
-            if result is None:
-                continue
-            checkpoints = [FINAL]
-            if config.curve and online.method == "forcerft":
-                checkpoints += curve_checkpoints(result)
-            units += [Unit("trial", task, online.method, s, c)
-                      for c in checkpoints for s in seeds]
+        if config.curve:
+            units += trials_of(Unit("online", task, "forcerft"), curve=True)
+        for variant in online_variants(config, task)[len(TABLE1_VARIANTS):]:
+            ablation = Unit("online", task, variant)
+            units += [ablation, *trials_of(ablation)]
     return units
 
 

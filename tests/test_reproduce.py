@@ -60,12 +60,16 @@ def test_the_plan_grows_as_online_runs_finish():
     assert len(trials) == 2 * 3  # SmolVLA-SFT and the force prior: 3 seeds each
     assert {u.method for u in units if u.kind == "online"} == {
         "forcerft", "residual-imitation", "no-dw", "no-wrist"}  # Table I + Table II
-    # The online runs head the longest chains: they are submitted before the task's trials.
-    assert [u.kind for u in units] == ["online"] * 4 + ["trial"] * 6
+    # The submission order: task by task, Table I's runs (the heads of the longest chains)
+    # before the priors' trials, Table II's runs last.
+    assert [u.method for u in units if u.kind == "online"] == [
+        "residual-imitation", "forcerft", "no-dw", "no-wrist"]
+    assert [u.kind for u in units] == ["online"] * 2 + ["trial"] * 6 + ["online"] * 2
     two = ReproduceConfig(**{**TINY.__dict__, "tasks": ["ring_on_peg", "plug_insertion"]})
     assert [(u.task, u.kind) for u in plan(two, {})] == (
         [("ring_on_peg", "online")] * 2 + [("ring_on_peg", "trial")] * 6
-        + [("plug_insertion", "online")] * 4 + [("plug_insertion", "trial")] * 6)
+        + [("plug_insertion", "online")] * 2 + [("plug_insertion", "trial")] * 6
+        + [("plug_insertion", "online")] * 2)
     online = Unit("online", "plug_insertion", "forcerft")
     done = {online.id: fake_runner(online, TINY, None)}
     grown = plan(TINY, done)
@@ -74,6 +78,13 @@ def test_the_plan_grows_as_online_runs_finish():
     assert checkpoints == {"final", "cycle_0000512_ep_00010", "cycle_0001010_ep_00015"}
     assert all(u.depends_on == online.id for u in grown
                if u.kind == "trial" and u.method == "forcerft")
+    # Once its run is done: ForceRFT's final actor right after the runs, its curve after the
+    # priors' trials, Table II's runs last.
+    order = [(u.method, u.checkpoint) for u in grown]
+    assert order[2:5] == [("forcerft", "final")] * 3
+    assert order[5:11] == [("smolvla_sft", "")] * 3 + [("force_prior", "")] * 3
+    assert {c for _, c in order[11:17]} == {"cycle_0000512_ep_00010", "cycle_0001010_ep_00015"}
+    assert order[17:] == [("no-dw", ""), ("no-wrist", "")]
     no_curve = ReproduceConfig(**{**TINY.__dict__, "curve": False, "ablations": False})
     assert {u.method for u in plan(no_curve, done) if u.kind == "online"} == {
         "forcerft", "residual-imitation"}
