@@ -71,3 +71,29 @@ def test_noise_scale_one_is_smolvla_and_zero_is_the_deterministic_path():
     half = PriorPolicy(path, 0.5)
     spread = np.abs(chunk(half, 3) - chunk(zero, 3)).max()
     assert 0 < spread < np.abs(chunk(plain, 3) - chunk(zero, 3)).max()
+
+
+ACTORS = sorted(PRIORS_DIR.parent.glob("actors/*/*/state.pt"))
+
+
+def test_the_main_command_s_actor_is_shipped():
+    """The README's main command runs ForceRFT on plug insertion: the force prior with the
+    final residual actor of the reproduction's online run (R30, issue 13 item 6)."""
+    assert PRIORS_DIR.parent / "actors" / "plug_insertion" / "forcerft" / "state.pt" in ACTORS
+
+
+@pytest.mark.parametrize("path", ACTORS, ids=lambda p: f"{p.parent.parent.name}/{p.parent.name}")
+def test_a_shipped_actor_is_an_actor_alone_of_its_task_and_variant(path):
+    import json
+
+    import torch
+
+    from forcerft_drake.rl.checkpoints import VARIANTS, load_actor
+
+    assert path.stat().st_size < 1e6
+    assert set(torch.load(path, weights_only=False)) == {"actor"}
+    config = json.loads((path.parent / "config.json").read_text())
+    assert (config["task"], config["variant"]) == (path.parent.parent.name, path.parent.name)
+    weights, mask = load_actor(path.parent)
+    assert mask == VARIANTS[config["variant"]]["mask"]
+    assert all(torch.isfinite(w).all() for w in weights.values())
