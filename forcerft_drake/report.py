@@ -413,7 +413,8 @@ def write_report(out: Path, config, done: dict, failed: dict[str, str] | None = 
         lines += ["", "### Where the order does not hold, and why", "",
                   "Each adjacent pair of the paper's order that is reversed, tied or not "
                   f"separated (Fisher p ≥ {SEPARATED_P:g}), from the result files and, where "
-                  "the trials have them, their MCAP records (`records/`).", ""]
+                  "the trials have them, their MCAP records (`records/`, or the digest of each "
+                  "in its result file; \"trial records\" counts either).", ""]
         lines += why
 
     # Table II
