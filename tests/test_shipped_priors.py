@@ -27,7 +27,8 @@ def station_observation(task, config) -> dict:
 
 
 def test_every_task_has_both_priors():
-    """The README's main command runs the plug force prior; every task ships both priors."""
+    """The README's main command runs the plug force prior (with its actor, below); every
+    task ships both priors."""
     shipped = set(CHECKPOINTS)
     for task in TASKS:
         assert {(task, kind) for kind in PRIOR_CONTROLLERS} <= shipped
