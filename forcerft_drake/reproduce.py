@@ -451,7 +451,10 @@ def archive(out: Path, dest: Path) -> dict:
     if (out / "figures").is_dir():
         shutil.copytree(out / "figures", dest / "figures", dirs_exist_ok=True)
     for path in sorted((out / UNITS).glob("*.json")):
-        write_atomic(dest / UNITS / path.name, path.read_text())
+        # One line a unit: the same content in a third of the lines' bytes, and a diff of
+        # the kept copy that names the units that changed.
+        compact = json.dumps(json.loads(path.read_text()), separators=(",", ":"))
+        write_atomic(dest / UNITS / path.name, compact + "\n")
     done = load_done(out)
     kept = {"units": len(done), "online_runs": [], "actors": 0, "unfinished": []}
     for unit in plan(config, done):
