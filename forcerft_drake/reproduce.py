@@ -451,8 +451,8 @@ def archive(out: Path, dest: Path) -> dict:
     if (out / "figures").is_dir():
         shutil.copytree(out / "figures", dest / "figures", dirs_exist_ok=True)
     for path in sorted((out / UNITS).glob("*.json")):
-        # One line a unit: the same content in a third of the lines' bytes, and a diff of
-        # the kept copy that names the units that changed.
+        # One line a unit: the same content, smaller, and a diff of the kept copy lists
+        # the units that changed rather than thousands of lines of digests.
         compact = json.dumps(json.loads(path.read_text()), separators=(",", ":"))
         write_atomic(dest / UNITS / path.name, compact + "\n")
     done = load_done(out)
