@@ -38,6 +38,19 @@ ENTRY_TOLERANCE = 1e-3  # m: a failure this close to the entry height never went
 AT_BOUND = 0.95  # a residual axis at this fraction of c_res counts as at the bound
 
 
+def _shown_path(path: Path) -> str:
+    """A scenario's path as the report names it: relative to the checkout when it lies in
+    it, so that reports made in two clones name their scenarios alike (the hash tells
+    whether the files are the same)."""
+    from forcerft_drake.scenario import DIAGRAMS
+
+    root = DIAGRAMS.parent
+    try:
+        return str(Path(path).resolve().relative_to(root))
+    except ValueError:
+        return str(path)
+
+
 def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
     """Wilson score interval of a binomial proportion (95 % by default)."""
     if n == 0:
@@ -370,7 +383,7 @@ def write_report(out: Path, config, done: dict, failed: dict[str, str] | None = 
         for name in (f"{task}.yaml", f"{task}_operator.yaml"):
             path = config.scenario_dir() / name
             if path.is_file():
-                lines.append(f"  - `{path}` sha256 `{content_hash(path)[:16]}`")
+                lines.append(f"  - `{_shown_path(path)}` sha256 `{content_hash(path)[:16]}`")
     lines += ["", "Counts are successes / trials with Wilson 95 % intervals; the paper's "
               "(R31, real robot) are out of 30.", ""]
 

@@ -153,6 +153,8 @@ def test_the_report_matches_the_result_files(tmp_path):
     assert "| ForceRFT without Δw | 3/3" in report and "25/30" in report
     assert "- plug_insertion: holds (ForceRFT 3 > residual imitation 2 > " in report
     assert "512 cycles 3/3" in report and "1010 cycles 3/3" in report
+    # Named relative to the checkout, so that two clones' reports name them alike.
+    assert "  - `diagrams/plug_insertion.yaml` sha256 `" in report
     for figure in ("table1.png", "curve_plug_insertion.png"):
         assert (out / "figures" / figure).read_bytes()[:4] == b"\x89PNG"
 
