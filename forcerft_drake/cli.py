@@ -427,6 +427,10 @@ def cmd_reproduce(args) -> int:
         kept = reproduce.archive(out, Path(args.archive))
         unfinished = (f"; unfinished online runs left out (started again by a call on the "
                       f"archive): {', '.join(kept['unfinished'])}" if kept["unfinished"] else "")
+        unfinished += "".join(
+            f"; {run} kept unfinished at episode {c['episodes']} "
+            f"({c['sim_seconds'] / 60:.1f} simulated min), continued by a call on the archive"
+            for run, c in kept["continued"].items())
         print(f"reproduce: archived {kept['units']} unit files, {len(kept['online_runs'])} "
               f"finished online runs and {kept['actors']} new actors to {args.archive}"
               f"{unfinished}")
@@ -747,9 +751,10 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--report-only", action="store_true", help="re-render DIR/report.md "
                      "and its figures from DIR's unit files and records with DIR's own "
                      "settings (plan.json); run nothing")
-    rep.add_argument("--archive", metavar="DEST", help="copy DIR to DEST without its MCAP "
-                     "records and learner checkpoints (units, report, metrics, the actors its "
-                     "trials evaluate), to keep it or continue it elsewhere; run nothing")
+    rep.add_argument("--archive", metavar="DEST", help="copy DIR to DEST without its trials' "
+                     "MCAP records and learner checkpoints (units, report, metrics, the actors "
+                     "its trials evaluate; an unfinished online run as far as its newest "
+                     "checkpoint), to keep it or continue it elsewhere; run nothing")
     rep.add_argument("--quiet", action="store_true")
     rep.set_defaults(func=cmd_reproduce)
 

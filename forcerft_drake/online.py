@@ -22,6 +22,7 @@ continues from the newest, and the records already on disk are the replay.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -271,3 +272,70 @@ def simulated_runner(scenario):
         return result
 
     return run
+
+
+def copy_for_resume(run: Path, dest: Path, actors=()) -> dict | None:
+    """Copy unfinished run ``run`` to ``dest`` so that ``OnlineRun(resume=True)`` on ``dest``
+    goes on exactly as it would on ``run``: the newest checkpoint, the metrics and records of
+    the episodes before it, and of each older checkpoint named in ``actors`` its residual
+    actor alone (``export_actor``; they are the reproduction's curve points). Each record is
+    copied without its camera frames and TCP poses: the replay reads neither, and a 14 s
+    plug episode shrinks from 0.10 to 0.06 MB. This is how a reproduction is kept between machines
+    (``reproduce --archive``) when a run outlasts a working session.
+
+    ``dest`` is rebuilt beside itself and swapped in, and only if its own checkpoint is
+    older than ``run``'s, so a copy is never replaced by a less advanced one. Returns the
+    copy's counters, or None if ``run`` has no checkpoint yet (nothing to continue from)."""
+    import shutil
+
+    from forcerft_drake.outputs import write_atomic
+    from forcerft_drake.records import RecordError, read_episode, write_record
+    from forcerft_drake.rl.checkpoints import export_actor
+
+    def newest(path: Path) -> tuple[str, dict] | None:
+        marker = path / CHECKPOINTS / "latest"
+        if not marker.is_file():
+            return None
+        name = marker.read_text().strip()
+        state = torch.load(path / CHECKPOINTS / name / "state.pt", weights_only=False)
+        return name, state.get("counters", {})
+
+    run, dest = Path(run), Path(dest)
+    found = newest(run)
+    if found is None:
+        return None
+    name, counters = found
+    episodes = counters["episodes"]
+    kept = newest(dest) if dest.exists() else None
+    if kept is not None and kept[1].get("episodes", -1) >= episodes:
+        return kept[1]
+    tmp = dest.with_name(f".{dest.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    (tmp / RECORDS).mkdir(parents=True)
+    shutil.copytree(run / CHECKPOINTS / name, tmp / CHECKPOINTS / name)
+    (tmp / CHECKPOINTS / "latest").write_text(name)
+    for actor in actors:
+        if actor != name:
+            export_actor(run / CHECKPOINTS / actor, tmp / CHECKPOINTS / actor)
+    if (run / METRICS).is_file():
+        lines = (run / METRICS).read_text().splitlines(keepends=True)
+        write_atomic(tmp / METRICS, "".join(line for line in lines
+                                            if _episode_of(line) < episodes))
+    for k in range(episodes):
+        source = run / RECORDS / f"episode_{k:05d}.mcap"
+        if not source.is_file():
+            continue
+        try:
+            record = read_episode(source)
+        except RecordError:  # the run skips it (and says so); the copy keeps it as it is
+            shutil.copyfile(source, tmp / RECORDS / source.name)
+            continue
+        write_record(tmp / RECORDS / source.name, record.decisions, record.segments,
+                     record.outcome, encoded_metadata=record.metadata)
+    old = dest.with_name(f".{dest.name}.old")
+    shutil.rmtree(old, ignore_errors=True)
+    if dest.exists():
+        os.replace(dest, old)
+    os.replace(tmp, dest)
+    shutil.rmtree(old, ignore_errors=True)
+    return counters

@@ -175,9 +175,13 @@ def read_episodes(paths) -> tuple[list[EpisodeRecord], list[str]]:
 
 
 def write_record(path: str | Path, decisions: list[dict], segments: list[dict],
-                 outcome: dict, metadata: dict | None = None) -> Path:
+                 outcome: dict, metadata: dict | None = None,
+                 encoded_metadata: dict[str, dict[str, str]] | None = None) -> Path:
     """Write a finished episode record from plain messages (replays, tests, conversions).
-    The EpisodeRecorder writes the same topics while an episode runs."""
+    The EpisodeRecorder writes the same topics while an episode runs. ``metadata`` becomes
+    the "episode" group; ``encoded_metadata`` is groups as ``read_episode`` returns them
+    (values already JSON text), written unchanged, so a record copied without its images
+    keeps its metadata byte for byte."""
     import os
 
     from mcap.writer import Writer
@@ -193,7 +197,10 @@ def write_record(path: str | Path, decisions: list[dict], segments: list[dict],
         for topic, (name, schema) in TOPICS.items():
             schema_id = writer.register_schema(name, "jsonschema", json.dumps(schema).encode())
             channels[topic] = writer.register_channel(topic, "json", schema_id)
-        writer.add_metadata("episode", {k: json.dumps(v) for k, v in (metadata or {}).items()})
+        groups = encoded_metadata if encoded_metadata is not None else {
+            "episode": {k: json.dumps(v) for k, v in (metadata or {}).items()}}
+        for name, group in groups.items():
+            writer.add_metadata(name, group)
         for topic, messages in (("/decision", decisions), ("/segment", segments),
                                 ("/outcome", [outcome])):
             for message in messages:

@@ -417,18 +417,35 @@ def execute(out: Path, config: ReproduceConfig, executor, runner=run_unit,
     return {"done": len(done), "failed": len(failed), "blocked": len(blocked)}
 
 
+def _curve_so_far(config: ReproduceConfig, unit: Unit, run: Path) -> list[str]:
+    """The checkpoints of unfinished run ``run`` that the curve will evaluate once it ends
+    (those after its newest are not written yet, and the newest is kept whole)."""
+    from forcerft_drake.rl.checkpoints import CHECKPOINTS
+
+    if not (config.curve and unit.method == "forcerft"):
+        return []
+    root = run / CHECKPOINTS
+    names = sorted(p.name for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+    return curve_checkpoints({"checkpoints": [[n, int(n.split("_")[1])] for n in names],
+                              "final": (root / "latest").read_text().strip()})
+
+
 def archive(out: Path, dest: Path) -> dict:
     """Copy reproduction ``out`` to ``dest`` without its bulky files, so that it can be kept
     (committed) and continued elsewhere: the plan, the code versions, every unit result file
     (each trial's carries its record's digest), the report and figures; of every finished
     online run its metrics and, as actors alone (``export_actor``), the checkpoints its
-    trials evaluate. Left out: the MCAP records (0.3 MB a trial) and the learner's full
-    checkpoints. An unfinished online run is left out too: a call on the archive starts it
-    again from its beginning (the same seeds, so the same run). ``dest`` may be an earlier
-    archive of the same plan, which is brought up to date; anything else is refused.
-    Returns what was kept."""
+    trials evaluate. Left out: the trials' MCAP records (0.3 MB each) and the learner's full
+    checkpoints. An unfinished online run is kept as far as its newest checkpoint
+    (``online.copy_for_resume``: that checkpoint whole, its records without camera frames,
+    its curve points as actors), so that a call on the archive continues it, to the same
+    end as if it had not stopped; one with no checkpoint yet is left out and starts again
+    (seeded, so the same run). ``dest`` may be an earlier archive of the same plan, which
+    is brought up to date; anything else is refused. Returns what was kept."""
     import shutil
 
+    from forcerft_drake.online import RECORDS as RUN_RECORDS
+    from forcerft_drake.online import copy_for_resume
     from forcerft_drake.rl.checkpoints import CHECKPOINTS, export_actor
 
     out, dest = Path(out), Path(dest)
@@ -456,18 +473,25 @@ def archive(out: Path, dest: Path) -> dict:
         compact = json.dumps(json.loads(path.read_text()), separators=(",", ":"))
         write_atomic(dest / UNITS / path.name, compact + "\n")
     done = load_done(out)
-    kept = {"units": len(done), "online_runs": [], "actors": 0, "unfinished": []}
+    kept = {"units": len(done), "online_runs": [], "actors": 0, "unfinished": [],
+            "continued": {}}
     for unit in plan(config, done):
         if unit.kind == "online":
+            run = out / ONLINE / unit.task / unit.method
+            run_dest = dest / ONLINE / unit.task / unit.method
             if unit.id in done:
-                run = out / ONLINE / unit.task / unit.method
-                run_dest = dest / ONLINE / unit.task / unit.method
+                if (run_dest / RUN_RECORDS).exists():  # an earlier archive kept it unfinished
+                    shutil.rmtree(run_dest)
                 (run_dest / CHECKPOINTS).mkdir(parents=True, exist_ok=True)
                 shutil.copyfile(run / "metrics.jsonl", run_dest / "metrics.jsonl")
                 shutil.copyfile(run / CHECKPOINTS / "latest", run_dest / CHECKPOINTS / "latest")
                 kept["online_runs"].append(unit.id)
-            elif (out / ONLINE / unit.task / unit.method).exists():
-                kept["unfinished"].append(unit.id)
+            elif run.exists():
+                counters = copy_for_resume(run, run_dest, _curve_so_far(config, unit, run))
+                if counters is None:
+                    kept["unfinished"].append(unit.id)
+                else:
+                    kept["continued"][unit.id] = counters
             continue
         if not unit.checkpoint:
             continue

@@ -185,3 +185,74 @@ def test_one_process_per_run_directory(tmp_path):
     first.run()
     assert first.counters["episodes"] == 1
     OnlineRun(config, tmp_path / "run", STATS, SyntheticRunner(), resume=True)
+
+
+def _add_frames(record_path):
+    """Rewrite a synthetic record with a wrist-camera frame and a TCP pose beside each
+    decision, as the EpisodeRecorder writes them."""
+    import json
+
+    from mcap.writer import Writer
+
+    from forcerft_drake.records import TOPICS, read_episode
+
+    record = read_episode(record_path)
+    record_path.unlink()
+    with open(record_path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start(profile="forcerft", library="test")
+        channels = {}
+        for topic, (name, schema) in TOPICS.items():
+            schema_id = writer.register_schema(name, "jsonschema", json.dumps(schema).encode())
+            channels[topic] = writer.register_channel(topic, "json", schema_id)
+        for name, group in record.metadata.items():
+            writer.add_metadata(name, group)
+        for d in record.decisions:
+            ns = int(d["t_selection"] * 1e9)
+            writer.add_message(channels["/camera_wrist"], ns, b'{"data": "AAAA"}', ns)
+            writer.add_message(channels["/tcp_pose"], ns, b'{"pose": {}}', ns)
+            writer.add_message(channels["/decision"], ns, json.dumps(d).encode(), ns)
+        for topic, messages in (("/segment", record.segments), ("/outcome", [record.outcome])):
+            for m in messages:
+                writer.add_message(channels[topic], 0, json.dumps(m).encode(), 0)
+        writer.finish()
+
+
+def test_a_run_copied_for_resume_ends_as_the_uninterrupted_run(tmp_path, straight):
+    """How a reproduction keeps a run that outlasts a session (reproduce --archive): the
+    newest checkpoint whole, the records before it without camera frames, and resumed from
+    the copy it ends with the uninterrupted run's weights (R30)."""
+    from forcerft_drake.online import copy_for_resume
+    from forcerft_drake.records import read_episode
+
+    crashed = OnlineRun(_config(), tmp_path / "crashed", STATS, SyntheticRunner(crash_at=13))
+    with pytest.raises(RuntimeError, match="killed"):
+        crashed.run()
+    records = sorted((crashed.out / "records").glob("*.mcap"))
+    assert len(records) == 12  # the checkpoint is at 10 episodes: two records after it
+    for record in records:
+        _add_frames(record)
+    copy = tmp_path / "kept" / "run"
+    counters = copy_for_resume(crashed.out, copy)
+    assert counters["episodes"] == 10
+    assert sorted(p.name for p in (copy / "records").iterdir()) == [p.name for p in records[:10]]
+    for name in ("episode_00000.mcap", "episode_00009.mcap"):
+        original, kept = read_episode(crashed.out / "records" / name), read_episode(
+            copy / "records" / name)
+        assert original.images == {"/camera_wrist": 120} and kept.images == {}
+        assert (kept.decisions, kept.segments, kept.outcome, kept.metadata) == (
+            original.decisions, original.segments, original.outcome, original.metadata)
+        assert kept.path.stat().st_size < original.path.stat().st_size
+    assert (copy / METRICS).read_text().count("\n") == 10
+    assert copy_for_resume(tmp_path / "nothing", tmp_path / "x") is None
+    assert not (tmp_path / "x").exists()
+
+    resumed = OnlineRun(_config(), copy, STATS, SyntheticRunner(), resume=True)
+    resumed.run()
+    assert resumed.counters == straight.counters
+    assert resumed.learner.schedule.state_dict() == straight.learner.schedule.state_dict()
+    for key, value in straight.learner.actor.state_dict().items():
+        assert torch.equal(value, resumed.learner.actor.state_dict()[key])
+    # A copy is never replaced by a less advanced run.
+    assert copy_for_resume(crashed.out, copy)["episodes"] == 14
+    assert len(list((copy / "records").glob("*.mcap"))) == 14

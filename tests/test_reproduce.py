@@ -475,27 +475,35 @@ def test_a_record_digest_says_what_its_record_says(tmp_path):
 def test_an_archive_keeps_what_continues_the_reproduction(tmp_path):
     """A reproduction kept without its records and learner checkpoints (`--archive`): every
     unit file, each finished run's metrics and the actors its trials evaluate (alone); an
-    unfinished run is left out. A call on the archive runs only what was not done, and the
-    trials it runs load their actors from it."""
+    unfinished run as far as its newest checkpoint (whole), and one killed before its first
+    checkpoint left out. A call on the archive runs only what was not done, and the trials
+    it runs load their actors from it. (That a run kept unfinished ends as it would have:
+    tests/test_online.py.)"""
     import torch
 
     from forcerft_drake import cli
     from forcerft_drake.errors import ForceRFTError
     from forcerft_drake.rl.checkpoints import load_actor
 
+    killed = {"no-dw": "mid-run", "no-wrist": "before"}
+
     def runner(unit, config, out):
         result = fake_runner(unit, config, out)
         if unit.kind == "online":
             run = out / "online" / unit.task / unit.method
+            (run / "records").mkdir(parents=True, exist_ok=True)
+            (run / "metrics.jsonl").write_text("{}\n")
+            if killed.get(unit.method) == "before":
+                raise RuntimeError("killed before its first checkpoint")
             for name, _ in result["checkpoints"]:
-                (run / "checkpoints" / name).mkdir(parents=True)
-                torch.save({"actor": {"w": torch.ones(2)}, "critics": {"w": torch.ones(9)}},
+                (run / "checkpoints" / name).mkdir(parents=True, exist_ok=True)
+                torch.save({"actor": {"w": torch.ones(2)}, "critics": {"w": torch.ones(9)},
+                            "counters": result["counters"]},
                            run / "checkpoints" / name / "state.pt")
                 (run / "checkpoints" / name / "config.json").write_text(
                     json.dumps({"variant": unit.method}))
             (run / "checkpoints" / "latest").write_text(result["final"])
-            (run / "metrics.jsonl").write_text("{}\n")
-            if unit.method == "no-dw":
+            if killed.get(unit.method) == "mid-run":
                 raise RuntimeError("killed mid-run")  # its directory stays, unfinished
         elif unit.checkpoint:
             load_actor(reproduce._checkpoint_dir(out, unit))  # the actor must be there
@@ -516,19 +524,30 @@ def test_an_archive_keeps_what_continues_the_reproduction(tmp_path):
         "latest"]
     assert set(torch.load(final / "cycle_0000512_ep_00010" / "state.pt",
                           weights_only=False)) == {"actor"}
-    assert not (kept / "online" / "plug_insertion" / "no-dw").exists()
+    unfinished = kept / "online" / "plug_insertion" / "no-dw"
+    assert set(torch.load(unfinished / "checkpoints" / "cycle_0001400_ep_00017" / "state.pt",
+                          weights_only=False)) == {"actor", "critics", "counters"}
+    assert (unfinished / "records").is_dir()
+    assert sorted(p.name for p in (unfinished / "checkpoints").iterdir()) == [
+        "cycle_0001400_ep_00017", "latest"]  # no curve on an ablation
+    assert not (kept / "online" / "plug_insertion" / "no-wrist").exists()
     assert cli.main(["reproduce", "--out", str(out), "--archive", str(kept)]) == 0  # again
     calls = []
 
-    def restarted(unit, config, out):  # the killed run, this time to its end
+    def restarted(unit, config, out):  # the killed runs, this time to their end
         calls.append(unit.id)
-        return runner(unit, config, out) if unit.method != "no-dw" else fake_runner(
-            unit, config, out)
+        if unit.kind == "online":
+            assert (out / "online" / unit.task / unit.method / "checkpoints" / "latest"
+                    ).is_file() == (unit.method == "no-dw")  # kept, so it would resume
+        return runner(unit, config, out)
 
+    killed.clear()
     counts = execute(kept, TINY, make_executor(1, None), runner=restarted, log=lambda m: None)
-    assert counts == {"done": len(_results(out)) + 1 + 3, "failed": 0, "blocked": 0}
-    assert calls == ["online__plug_insertion__no-dw"] + [
-        f"trial__plug_insertion__no-dw@final__{s}" for s in (1000, 1001, 1002)]
+    assert counts == {"done": len(_results(out)) + 2 + 6, "failed": 0, "blocked": 0}
+    assert sorted(calls) == sorted(
+        [f"online__plug_insertion__{v}" for v in ("no-dw", "no-wrist")] + [
+            f"trial__plug_insertion__{v}@final__{s}" for v in ("no-dw", "no-wrist")
+            for s in (1000, 1001, 1002)])
     with pytest.raises(ForceRFTError, match="other settings"):
         other = ReproduceConfig(**{**TINY.__dict__, "trials": 4})
         reproduce.start(tmp_path / "x", other)
