@@ -26,6 +26,11 @@ from forcerft_drake.systems.chunk_schedule import HORIZON
 
 PRIORS = REPO_ROOT / "models" / "priors" / "plug_insertion"
 TOL = 1e-5  # normalized action units, as tests/test_prior_processors.py
+# The runtime's chunk against the server's: the same float32 network reached through two
+# input paths (the runtime's own batch assembly and lerobot's preprocessor), so equal only to
+# rounding. Below TOL on the CPUs of earlier sessions; 1.6e-5 (force prior) and 3.5e-5
+# (SmolVLA-SFT) on the AVX-512 EPYC of session 32. 1e-4 normalized is about 1 µm of target.
+PATH_TOL = 1e-4
 
 
 @pytest.fixture(scope="module")
@@ -90,8 +95,8 @@ def test_server_chunks_equal_in_process_chunks(server, kind):
     local.reset(7)
     expected = [local(obs), local(observation(1, local.stats.instruction))]
     for got, want in zip(chunks, expected, strict=True):
-        assert np.abs(got - want).max() < TOL
-    assert np.abs(chunks[0] - chunks[1]).max() > 100 * TOL  # the second chunk is another one
+        assert np.abs(got - want).max() < PATH_TOL
+    assert np.abs(chunks[0] - chunks[1]).max() > 100 * PATH_TOL  # the second is another one
     remote.close()
 
 
