@@ -281,7 +281,8 @@ def copy_for_resume(run: Path, dest: Path, actors=()) -> dict | None:
     actor alone (``export_actor``; they are the reproduction's curve points). Each record is
     copied without its camera frames and TCP poses: the replay reads neither, and a 14 s
     plug episode shrinks from 0.10 to 0.06 MB. This is how a reproduction is kept between machines
-    (``reproduce --archive``) when a run outlasts a working session.
+    (``reproduce --archive``) when a run outlasts a working session (R30's budget is
+    simulated time, so a run continued elsewhere is the same run).
 
     ``dest`` is rebuilt beside itself and swapped in, and only if its own checkpoint is
     older than ``run``'s, so a copy is never replaced by a less advanced one. Returns the

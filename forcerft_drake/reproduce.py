@@ -244,10 +244,14 @@ def _run_online(unit: Unit, config: ReproduceConfig, out: Path) -> dict:
                     simulated_runner(scenario), resume=resume, limits=scenario.limits)
     counters = run.run()
     root = run_dir / "checkpoints"
-    names = sorted(p.name for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
     return {"counters": counters, "final": (root / "latest").read_text().strip(),
-            "checkpoints": [[n, int(n.split("_")[1])] for n in names],
-            "resumed": resume}
+            "checkpoints": _checkpoints_of(root), "resumed": resume}
+
+
+def _checkpoints_of(root: Path) -> list[list]:
+    """[name, joint cycles] of every checkpoint under ``root`` (names start cycle_NNNNNNN)."""
+    names = sorted(p.name for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+    return [[n, int(n.split("_")[1])] for n in names]
 
 
 # -- executors -----------------------------------------------------------------------------
@@ -425,8 +429,7 @@ def _curve_so_far(config: ReproduceConfig, unit: Unit, run: Path) -> list[str]:
     if not (config.curve and unit.method == "forcerft"):
         return []
     root = run / CHECKPOINTS
-    names = sorted(p.name for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
-    return curve_checkpoints({"checkpoints": [[n, int(n.split("_")[1])] for n in names],
+    return curve_checkpoints({"checkpoints": _checkpoints_of(root),
                               "final": (root / "latest").read_text().strip()})
 
 
