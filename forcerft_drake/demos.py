@@ -49,6 +49,7 @@ from forcerft_drake.hardware import realtime
 from forcerft_drake.outputs import write_atomic
 from forcerft_drake.systems.chunk_schedule import F_MODEL
 from forcerft_drake.systems.wrench_filter import WrenchFilter
+from forcerft_drake.tasks.wiping import INK_REGION
 
 CAMERAS = {"camera_ext": "observation.images.ext", "camera_wrist": "observation.images.wrist"}
 STATE_NAMES = ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
@@ -219,6 +220,8 @@ class DemoCollection:
     recover_height: float | None = None  # expert.recover_height: the insertion experts'
     miss: float | None = None  # expert.miss, likewise
     miss_radius: float | None = None  # expert.miss_radius, likewise
+    # scene.ink_region: the wiping scenes' (any demonstrator's); None for the other tasks.
+    ink_region: list[float] | None = None
     already_complete: bool = False  # a --resume that found nothing to do (not recorded)
 
     @property
@@ -242,6 +245,11 @@ class DemoCollection:
     def save(self, out: Path) -> None:
         # Atomic: a collection killed at any instant leaves the previous or the new progress.
         write_atomic(Path(out) / DEMO_SUMMARY, json.dumps(self.record(), indent=2))
+
+
+def _ink_region(task) -> list[float] | None:
+    region = getattr(task, "ink_region", None)
+    return None if region is None else [float(v) for v in region]
 
 
 def _station_record(config) -> dict:
@@ -297,7 +305,8 @@ def collect_demos(scenario, episodes: int | None, out: Path, first_seed: int | N
         stroke_order=getattr(task, "stroke_order", None) if who == EXPERT else None,
         recover_height=getattr(task, "recover_height", None) if who == EXPERT else None,
         miss=getattr(task, "miss", None) if who == EXPERT else None,
-        miss_radius=getattr(task, "miss_radius", None) if who == EXPERT else None)
+        miss_radius=getattr(task, "miss_radius", None) if who == EXPERT else None,
+        ink_region=_ink_region(task))
     if resume:
         summary = _resumable(out, wanted, episodes, first_seed, task_fixture_error)
         if summary.already_complete:
@@ -356,7 +365,10 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
             or saved.get("recover_height") is not None else 0.003,
             # Before the keys existed, no expert missed on purpose.
             miss=saved.get("miss", None if wanted.miss is None else 0.0),
-            miss_radius=saved.get("miss_radius", wanted.miss_radius))
+            miss_radius=saved.get("miss_radius", wanted.miss_radius),
+            # Before the key existed, every wiping scene had the default region.
+            ink_region=saved.get("ink_region", None if wanted.ink_region is None
+                                 else list(INK_REGION)))
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise ForceRFTError(f"{path}: not a collect-demos progress file ({error})") from None
     if episodes is not None:
@@ -370,7 +382,8 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
                             ("expert.skip_turn", "skip_turn"),
                             ("expert.stroke_order", "stroke_order"),
                             ("expert.recover_height", "recover_height"),
-                            ("expert.miss", "miss"), ("expert.miss_radius", "miss_radius")):
+                            ("expert.miss", "miss"), ("expert.miss_radius", "miss_radius"),
+                            ("scene.ink_region", "ink_region")):
         then, now = getattr(summary, attribute), getattr(wanted, attribute)
         if then != now:
             raise ForceRFTError(f"--resume: {out} was collected with {name} {then}, "

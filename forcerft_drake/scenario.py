@@ -135,6 +135,15 @@ class ExpertSection:
 
 
 @dataclass
+class SceneSection:
+    """``scene``: what the task's initial states are drawn from, beyond the seed."""
+
+    # Wiping: the board region (x, y extents in m, centred on the board) in which the
+    # strokes are written; tasks/wiping.py, INK_REGION.
+    ink_region: list[float] = field(default_factory=lambda: [0.2, 0.3])
+
+
+@dataclass
 class OnlineSection:
     """``online``: the fields of ``online.OnlineConfig`` but the task (a test keeps them
     equal)."""
@@ -167,6 +176,7 @@ class Scenario:
     operator: OperatorSection = field(default_factory=OperatorSection)
     limits: SafetyLimits = field(default_factory=SafetyLimits)
     expert: ExpertSection = field(default_factory=ExpertSection)
+    scene: SceneSection = field(default_factory=SceneSection)
     online: OnlineSection = field(default_factory=OnlineSection)
     evaluation: EvaluationSection = field(default_factory=EvaluationSection)
 
@@ -308,10 +318,29 @@ def scenario_task(scenario):
         task.recover_height = scenario.expert.recover_height
     if hasattr(task, "stroke_order"):
         task.stroke_order = scenario.expert.stroke_order
+    if hasattr(task, "ink_region"):
+        task.ink_region = tuple(scenario.scene.ink_region)
     return task
 
 
 # -- validation -----------------------------------------------------------------------------
+def _validate_ink_region(s: Scenario) -> None:
+    from forcerft_drake.model_files import BOARD
+    from forcerft_drake.tasks.whiteboard import CELL
+    from forcerft_drake.tasks.wiping import INK_REGION, LONGEST_STROKE
+
+    region = s.scene.ink_region
+    if len(region) != 2:
+        raise ForceRFTError(f"scene.ink_region: expected [x, y] in m, got {region!r}")
+    if tuple(region) != INK_REGION and s.task != "wiping":
+        raise ForceRFTError(f"scene.ink_region: only the wiping board has ink (task {s.task})")
+    shortest = LONGEST_STROKE * CELL
+    for axis, size, board in zip("xy", region, BOARD[:2], strict=True):
+        if not shortest <= size <= board:
+            raise ForceRFTError(f"scene.ink_region: {axis} must be in [{shortest:g}, "
+                                f"{board:g}] m (the longest stroke, the board), got {size:g}")
+
+
 def _one_of(key: str, value, choices) -> None:
     if value not in choices:
         raise ForceRFTError(f"{key}: {value!r} is not one of {', '.join(choices)}")
@@ -358,6 +387,7 @@ def validate(s: Scenario) -> None:
     if s.expert.stroke_order != "listed" and s.task != "wiping":
         raise ForceRFTError("expert.stroke_order: only the wiping expert wipes strokes "
                             f"(task {s.task})")
+    _validate_ink_region(s)
     if not 0.0 <= s.expert.skip_turn <= 1.0:
         raise ForceRFTError(f"expert.skip_turn: must be in [0, 1], got {s.expert.skip_turn}")
     if s.expert.skip_turn > 0 and (s.task != "plug_insertion" or s.expert.turn_at != "hover"):

@@ -33,6 +33,12 @@ INK_COLOR = np.array([0.05, 0.1, 0.55, 1.0])
 # a camera sees, so from one initial view the demonstrations (R7) head for any of two or
 # three strokes; the nearest one is a function of the observation (docs/prior.md).
 STROKE_ORDERS = ("listed", "nearest")
+# The board region (x, y extents in m, centred on the board) in which the strokes are
+# written (scenario key scene.ink_region). The default spreads two or three strokes over
+# 20 x 30 cm of the 40 x 50 cm board, anywhere; the paper's board carries one written text
+# (R28), which a smaller region stands for (docs/prior.md, session 33).
+INK_REGION = (0.2, 0.3)
+LONGEST_STROKE = 6  # cells
 
 
 class Wiping(Task):
@@ -41,17 +47,21 @@ class Wiping(Task):
     time_limit = 180.0
     held_object = "eraser"
     stroke_order = "listed"  # the expert's (STROKE_ORDERS; scenario.scenario_task sets it)
+    ink_region = INK_REGION  # the scene's (scenario.scenario_task sets it)
 
     def sample_initial_state(self, seed: int) -> InitialState:
         rng = np.random.default_rng(seed)
         board = [float(rng.uniform(0.48, 0.55)), float(rng.uniform(-0.04, 0.04)),
                  float(rng.uniform(0.005, 0.02))]
+        # Halving is exact in binary, so the default region draws the same scenes as the
+        # literal +-0.1 and +-0.15 it replaced.
+        hx, hy = self.ink_region[0] / 2, self.ink_region[1] / 2
         strokes = []
         for _ in range(int(rng.integers(2, 4))):
-            n = int(rng.integers(3, 7))
+            n = int(rng.integers(3, LONGEST_STROKE + 1))
             horizontal = bool(rng.integers(0, 2))
-            x0 = board[0] + float(rng.uniform(-0.1, 0.1 - (n * CELL if horizontal else 0)))
-            y0 = board[1] + float(rng.uniform(-0.15, 0.15 - (0 if horizontal else n * CELL)))
+            x0 = board[0] + float(rng.uniform(-hx, hx - (n * CELL if horizontal else 0)))
+            y0 = board[1] + float(rng.uniform(-hy, hy - (0 if horizontal else n * CELL)))
             strokes.append([[x0 + (k * CELL if horizontal else 0),
                              y0 + (0 if horizontal else k * CELL)] for k in range(n)])
         grasp = {"dx": float(rng.uniform(-0.005, 0.005)),
