@@ -225,6 +225,10 @@ def test_a_resume_that_does_not_match_is_one_line_and_changes_nothing(
     wiping.pop("stroke_order")
     refused(wiping, ["--task", "wiping", "--set", "expert.stroke_order=nearest"],
             "expert.stroke_order listed, not nearest")
+    # And the region its ink is written in; a file from before the key had the default.
+    wiping.pop("ink_region", None)
+    refused(wiping, ["--task", "wiping", "--set", "scene.ink_region=[0.08, 0.12]"],
+            "scene.ink_region [0.2, 0.3], not [0.08, 0.12]")
     (out / "forcerft_demos.json").write_text(json.dumps(progress))
     before = _snapshot(out)
 

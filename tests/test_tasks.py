@@ -98,3 +98,27 @@ def test_instructions_and_time_limits_follow_r29():
     assert {n: make_task(n).time_limit for n in TASKS} == {
         "plug_insertion": 60.0, "ring_on_peg": 60.0, "wiping": 180.0}
     assert all(make_task(n).instruction for n in TASKS)
+
+
+def test_wiping_ink_lies_in_its_region_and_the_seed_draws_the_rest_alike():
+    """scene.ink_region (R28's marked text): every cell within the region around the board's
+    centre; the default region draws the scenes it always drew (seed 5's first cell, from the
+    code before the key), and another region changes the ink only."""
+    from forcerft_drake.tasks.wiping import INK_REGION
+
+    task = make_task("wiping")
+    assert task.ink_region == INK_REGION
+    assert task.sample_initial_state(5).params["strokes"][0][0] == [0.49768922558785955,
+                                                                    -0.0028227751950809024]
+    small = make_task("wiping")
+    small.ink_region = (0.08, 0.12)
+    for seed in range(40):
+        wide, text = task.sample_initial_state(seed), small.sample_initial_state(seed)
+        assert text.tcp_pose == wide.tcp_pose and text.params["grasp"] == wide.params["grasp"]
+        assert text.params["board"] == wide.params["board"]
+        assert [len(s) for s in text.params["strokes"]] == [len(s) for s in
+                                                            wide.params["strokes"]]
+        for init, (sx, sy) in ((wide, INK_REGION), (text, small.ink_region)):
+            cells = np.array([c for s in init.params["strokes"] for c in s])
+            offset = np.abs(cells - init.params["board"][:2])
+            assert np.all(offset[:, 0] <= sx / 2) and np.all(offset[:, 1] <= sy / 2)
