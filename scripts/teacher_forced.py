@@ -24,6 +24,12 @@ predicted targets lie from the labels (issue 10's diagnosis, docs/prior.md "Sess
   even where the deterministic chunk averages it away.
   Run on the training demonstrations and on held-out ones (``collect-demos --first-seed
   1000``), it tells fitting from generalizing (docs/prior.md, "Session 29": wiping).
+- ``--pressing N``: instead, up to N chunk starts (evenly spaced) where the expert presses
+  (f_z > 2 N) and its label stays down through slot 9 (no lift within 1 s): the label's and
+  the chunk's height at slot 9 relative to the state, for the deterministic chunk and
+  ``--samples K`` drawn ones, and how often each plans to rise by more than 5 mm: a prior
+  that alternates between pressing and lifting in closed loop (docs/prior.md, "Session
+  33": wiping) draws lifts here.
 The decoder starts from x_1 = 0 (noise_scale 0), so the figures do not depend on a seed.
 """
 
@@ -54,6 +60,7 @@ def main() -> None:
     parser.add_argument("--yaw-every", type=int, default=30, help="frames (30 a second)")
     parser.add_argument("--pressed-turns", type=int, default=0, metavar="N")
     parser.add_argument("--whole", type=int, default=0, metavar="N")
+    parser.add_argument("--pressing", type=int, default=0, metavar="N")
     parser.add_argument("--samples", type=int, default=0, metavar="K",
                         help="with --whole: also K chunks drawn with SmolVLA's noise (torch "
                         "seed 0): how often their move points the expert's way")
@@ -66,6 +73,9 @@ def main() -> None:
         return
     if args.whole:
         whole_episodes(prior, chunks, args.episodes, args.whole, args.samples)
+        return
+    if args.pressing:
+        pressing(prior, chunks, args.pressing, args.samples)
         return
     lateral, yaw = [], []
     for episode in np.unique(chunks.episode)[:args.episodes]:
@@ -163,6 +173,33 @@ def whole_episodes(prior, chunks: DemoChunks, episodes: int, every: int,
 def _within_45(move: np.ndarray, reference: np.ndarray) -> bool:
     norm = np.linalg.norm(move) * np.linalg.norm(reference)
     return bool(norm > 0 and move @ reference / norm >= np.cos(np.pi / 4))
+
+
+def pressing(prior, chunks: DemoChunks, limit: int, samples: int) -> None:
+    starts = [i for i in chunks.starts if chunks.wrenches[i, 2] > 2.0
+              and chunks.chunk(i)[0][:10, 2].max() - chunks.states[i, 2] < 0.002]
+    picked = np.asarray(starts)[np.linspace(0, len(starts) - 1, min(limit, len(starts)))
+                                .round().astype(int)]
+    sampler = PriorPolicy(prior.checkpoint, noise_scale=1.0) if samples else None
+    if sampler is not None:
+        sampler.reset(0)
+    rises = []  # per frame: label, deterministic, K draws; slot 9 height - state (mm)
+    for i in picked:
+        obs, z = observation(chunks, i), chunks.states[i, 2]
+        plans = [chunks.chunk(i)[0], from_model(prior(obs), chunks.states[i],
+                                                prior.stats.action)]
+        plans += [from_model(sampler(obs), chunks.states[i], sampler.stats.action)
+                  for _ in range(samples)]
+        rises.append([1000 * (plan[9, 2] - z) for plan in plans])
+    r = np.array(rises)
+    print(f"{len(starts)} imitable chunk starts press (f_z > 2 N) and stay down through "
+          f"slot 9; {len(r)} of them, evenly spaced. Slot 9 height - state (mm), median "
+          "[p10, p90], and the share that rises > 5 mm:")
+    for name, column in (("label", r[:, :1]), ("deterministic", r[:, 1:2]),
+                         (f"{samples} draws", r[:, 2:])):
+        if column.size:
+            print(f"  {name:14s} {np.median(column):7.1f} [{np.percentile(column, 10):6.1f}, "
+                  f"{np.percentile(column, 90):6.1f}]  rises {np.mean(column > 5):.0%}")
 
 
 def pressed_turns(prior, chunks: DemoChunks, limit: int) -> None:
