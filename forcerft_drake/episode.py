@@ -512,6 +512,8 @@ def run_episode(scenario, seed: int, *, task: Task | None = None, meshcat=None,
                 "details": {"error": f"{type(error).__name__}: {error}"}, "detector": {}})
         raise
     finally:
+        if bundle.prior is not None:  # no decoding outlives its episode (MotionPrior.finish)
+            bundle.controller.GetSubsystemByName("motion_prior").finish()
         if hasattr(station, "close"):
             station.close()
         if operator_device is None and hasattr(bundle.operator, "close_device"):

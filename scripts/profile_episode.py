@@ -12,7 +12,10 @@ How each row is measured:
   arbiter; recorder; tasks' operators and detectors): their self time under cProfile in a
   second run of the same episode, with the C calls they make (torch, numpy, pydrake
   evaluations that do not re-enter the simulator) counted to their caller; cProfile inflates
-  Python time, so these rows are upper bounds, scaled by the second run's overhead;
+  Python time, so these rows are upper bounds, scaled by the second run's overhead. The
+  prior decodes in a thread of its own (``MotionPrior``, overlapped with the plant), which
+  cProfile does not see: its row adds the time the diagram's thread waited for decodings
+  in the first run, and a line below the table gives the decodings' own total;
 - **Drake framework and the rest**: the episode's wall time minus the rows above (event
   dispatch, cache, the visualizer's publishing, pybind11 crossings).
 
@@ -193,8 +196,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as scratch:
         snapshots = Snapshots()
         path = Path(scratch) / "a.mcap" if record else None
-        result, _ = run_episode(scenario, seed, record_path=path, meshcat=meshcat(args),
-                                add_systems=snapshots.add_systems)
+        result, bundle = run_episode(scenario, seed, record_path=path, meshcat=meshcat(args),
+                                     add_systems=snapshots.add_systems)
         wall = result.wall_time
         profile = cProfile.Profile()
         path = Path(scratch) / "b.mcap" if record else None
@@ -207,6 +210,12 @@ def main() -> int:
     rows = {"plant discrete step": steps * plant_cost,
             "camera rendering": renders(profile) * render_cost}
     rows.update({row: t / overhead for row, t in python_rows(profile).items()})
+    decoding = None
+    if bundle.prior is not None:  # decoded in its own thread, which cProfile does not see
+        motion = bundle.controller.GetSubsystemByName("motion_prior")
+        decoding = (len(motion.chunk_seconds), sum(motion.chunk_seconds),
+                    motion.waited_seconds)
+        rows["prior inference"] = rows.get("prior inference", 0.0) + motion.waited_seconds
     rows["Drake framework and the rest"] = wall - sum(rows.values())
     cpu = platform.processor() or platform.machine()
     try:
@@ -222,6 +231,9 @@ def main() -> int:
     print(f"{'part':<52}{'wall s':>9}{'share':>8}")
     for row, seconds in rows.items():
         print(f"{row:<52}{seconds:>9.1f}{100 * seconds / wall:>7.1f}%")
+    if decoding is not None:
+        print(f"prior decoding, in its own thread: {decoding[0]} chunks, {decoding[1]:.1f} s; "
+              f"the diagram's thread waited {decoding[2]:.1f} s of it (the row above)")
     share = rows["plant discrete step"] / wall
     print(f"plant share: {100 * share:.0f} %")
     if args.json:

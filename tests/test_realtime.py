@@ -132,7 +132,7 @@ def test_the_priors_worker_thread_runs_at_the_default_scheduler():
 
     def body():
         previous = realtime.set_fifo(5)
-        inference = _Inference(policy, 1, 0.0, np.zeros(7), {})
+        inference = _Inference(lambda: policy({}), 1, 0.0, np.zeros(7))
         inference.wait(10.0)
         realtime.restore(previous)
         return inference.actions().shape

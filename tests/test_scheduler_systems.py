@@ -25,11 +25,11 @@ def fake_policy(observations):
     return policy
 
 
-def wire(builder, policy, latency, wrench, accepted, takeover_times=None):
+def wire(builder, policy, latency, wrench, accepted, takeover_times=None, overlap=True):
     """MotionPrior and ChunkScheduler on constant TCP state, wrench and dispatch acceptance,
     with the takeover on from ``takeover_times[0]`` to ``[1]`` s; returns (prior, scheduler).
     tests/test_motion_prior_worker wires its paced diagram with it too."""
-    prior = builder.AddSystem(MotionPrior(policy, latency=latency))
+    prior = builder.AddSystem(MotionPrior(policy, latency=latency, overlap=overlap))
     scheduler = builder.AddSystem(ChunkScheduler(ActionNormalizer.identity()))
     state = builder.AddSystem(ConstantVectorSource(STATE))
     wrench = builder.AddSystem(ConstantVectorSource(wrench))

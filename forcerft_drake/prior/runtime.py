@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import functools
+import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +42,7 @@ class PriorPolicy:
         enable_cached_denoising(self.policy.model)
         self.uses_force = self.policy.config.type == "force_smolvla"
         self.image_size = tuple(self.policy.config.input_features[IMAGE_KEYS[0]].shape[1:])
+        self._decoding = threading.Lock()
 
     def reset(self, seed: int) -> None:
         """Seed the decoder's noise so that an episode is reproducible."""
@@ -58,25 +61,35 @@ class PriorPolicy:
         batch["task"] = [observation.get("instruction") or self.stats.instruction]
         return batch
 
+    def prepare(self, observation: dict) -> Callable[[], np.ndarray]:
+        """Draw the chunk's initial noise now, in the caller's thread, and return its
+        decoding, which may run in another thread (``MotionPrior`` overlaps it with the
+        simulation). Only the draw touches the random stream, so the stream is consumed in
+        the same order wherever and whenever the decoding runs, and a seeded episode stays
+        bit-identical. The draw is SmolVLA's own ``sample_noise`` (torch.normal, float32)."""
+        config = self.policy.config
+        noise = scaled_noise(self.noise_scale, config.chunk_size, config.max_action_dim)
+        return functools.partial(self._decode, observation, noise)
+
     def __call__(self, observation: dict) -> np.ndarray:
+        return self.prepare(observation)()
+
+    def _decode(self, observation: dict, noise: torch.Tensor) -> np.ndarray:
         from forcerft_drake.prior.processor_force_smolvla import prepare_batch
 
-        with torch.inference_mode():
+        # One decoding at a time: the cached denoising keeps a chunk's prefix on the model.
+        with self._decoding, torch.inference_mode():
             chunk = self.policy.predict_action_chunk(
-                prepare_batch(self.policy, self.raw_batch(observation)),
-                noise=scaled_noise(self.noise_scale, self.policy.config.chunk_size,
-                                   self.policy.config.max_action_dim))
+                prepare_batch(self.policy, self.raw_batch(observation)), noise=noise)
         return chunk[0, :, :7].double().numpy()
 
 
-def scaled_noise(scale: float, chunk_size: int, max_action_dim: int) -> torch.Tensor | None:
-    """The decoder's initial noise for ``noise_scale``: None (SmolVLA draws it, unchanged) at
-    1, otherwise the same draw scaled, so that every scale consumes the same random stream."""
-    if scale == 1.0:
-        return None
+def scaled_noise(scale: float, chunk_size: int, max_action_dim: int) -> torch.Tensor:
+    """The decoder's initial noise for ``noise_scale``: SmolVLA's draw (``sample_noise``),
+    scaled, so that every scale consumes the same random stream."""
     noise = torch.normal(mean=0.0, std=1.0, size=(1, chunk_size, max_action_dim),
                          dtype=torch.float32)
-    return noise * scale
+    return noise if scale == 1.0 else noise * scale
 
 
 @functools.cache

@@ -19,6 +19,15 @@ longer than the horizon has expired when it arrives and is replanned (R9, R10). 
 inference runs at a time; a result for a request the scheduler has since replaced (R11) is
 dropped. Worker mode holds its thread outside the context, so it serves one live context.
 
+In simulation a policy with ``prepare(observation) -> run`` (``PriorPolicy``: it draws the
+chunk's noise in ``prepare``, the only use of the random stream) has ``run()`` computed in a
+thread from the request until the publishing poll, while the simulator advances the plant
+over the simulated latency (``overlap``, default on). The chunk, its t_ref and its
+publication time are those of the sequential computation, bit for bit; only the wall time
+changes, and only where a second core is free (README, "Simulation speed"). The threads
+live outside the context, keyed by request id, so an overlapping prior also serves one live
+context; plain callables are computed in the poll, as before.
+
 ``set_frame_check(fresh)`` gates every query on ``fresh()`` (the hardware station's camera
 frames not older than its ``camera_max_age``): while it is false the request waits, no
 observation is taken and the decision holds (R4, R20: no new decision), as the station holds
@@ -54,25 +63,32 @@ class Message:
 
 
 class _Inference:
-    """One chunk computed in a daemon thread (a hung policy must not keep the process)."""
+    """One chunk's decoding, ``run()``, in a daemon thread (a hung policy must not keep the
+    process), or in the caller's thread when not ``threaded``."""
 
-    def __init__(self, policy, request_id: int, t_ref: float, state: np.ndarray,
-                 observation: dict):
+    def __init__(self, run: Callable[[], np.ndarray], request_id: int, t_ref: float,
+                 state: np.ndarray, threaded: bool = True):
         self.request_id, self.t_ref, self.state = request_id, t_ref, state
         self.started = time.perf_counter()
         self.seconds = None
         self._actions = None
         self._error = None
         self._done = threading.Event()
-        threading.Thread(target=self._run, args=(policy, observation), daemon=True,
-                         name="forcerft-motion-prior").start()
+        if threaded:
+            threading.Thread(target=self._in_thread, args=(run,), daemon=True,
+                             name="forcerft-motion-prior").start()
+        else:
+            self._run(run)
 
-    def _run(self, policy, observation) -> None:
+    def _in_thread(self, run) -> None:
+        # Started by a real-time paced loop (station.hardware.realtime_priority), this
+        # thread inherited SCHED_FIFO: the loop's core must stay the loop's.
+        default_scheduling()
+        self._run(run)
+
+    def _run(self, run) -> None:
         try:
-            # Started by a real-time paced loop (station.hardware.realtime_priority), this
-            # thread inherited SCHED_FIFO: the loop's core must stay the loop's.
-            default_scheduling()
-            self._actions = np.asarray(policy(observation), dtype=float)
+            self._actions = np.asarray(run(), dtype=float)
         except BaseException as error:  # noqa: BLE001 - re-raised in the diagram's thread
             self._error = error
         finally:
@@ -86,6 +102,7 @@ class _Inference:
         return self._done.wait(timeout)
 
     def actions(self) -> np.ndarray:
+        self._done.wait()
         if self._error is not None:
             raise self._error
         return self._actions
@@ -103,12 +120,13 @@ class MotionPrior(LeafSystem):
     ImageRgb8U input per name in ``cameras``; output ``chunk`` (Message with the newest
     published Chunk). The policy sees ``{"time", "tcp_state", "wrench", "images": {camera:
     (H, W, 3) uint8}, "instruction"}``. ``latency``: simulated seconds per chunk, or None for
-    the real inference time in a worker thread (paced stations, module doc)."""
+    the real inference time in a worker thread (paced stations, module doc). ``overlap``:
+    decode over the simulated latency in a thread, where the policy can (module doc)."""
 
     def __init__(self, policy: Callable[[dict], np.ndarray], latency: float | None = 0.05,
                  poll_period: float = 1.0 / F_MODEL, cameras: tuple[str, ...] = (),
                  image_size: tuple[int, int] = (128, 128), instruction: str = "",
-                 worker_poll_period: float = WORKER_POLL_PERIOD):
+                 worker_poll_period: float = WORKER_POLL_PERIOD, overlap: bool = True):
         super().__init__()
         if latency is not None and latency < 0:
             raise ValueError("latency must be non-negative")
@@ -117,9 +135,14 @@ class MotionPrior(LeafSystem):
         self._instruction = instruction
         self._fresh: Callable[[], bool] | None = None
         self._job: _Inference | None = None
-        # Worker mode's wall-clock record: seconds per chunk, and polls held on stale frames.
+        # Simulation: the decodings still to be published or dropped, by request id.
+        self._decodings: dict[int, _Inference] = {}
+        self._overlap = overlap and hasattr(policy, "prepare")
+        # Wall-clock record: seconds per chunk, polls held on stale frames (worker mode), and
+        # the seconds the diagram's thread waited for overlapped decodings (profiling).
         self.chunk_seconds: list[float] = []
         self.stale_holds = 0
+        self.waited_seconds = 0.0
         self._request = self.DeclareAbstractInputPort("request", AbstractValue.Make(Message()))
         self._tcp_state = self.DeclareVectorInputPort("tcp_state", 7)
         self._wrench = self.DeclareVectorInputPort("wrench", 6)
@@ -167,18 +190,41 @@ class MotionPrior(LeafSystem):
                               for name, port in self._cameras.items()},
                    "instruction": self._instruction}
 
+    def _run_of(self, observation: dict) -> Callable[[], np.ndarray]:
+        prepare = getattr(self._policy, "prepare", None)
+        if prepare is not None:
+            return prepare(observation)
+        return lambda: self._policy(observation)
+
     def _poll(self, context, state):
         memory = dict(context.get_abstract_state(self._state).get_value())
         t = context.get_time()
         request = self._new_request(context, memory)
         if request is not None:
             s, observation = self._observe(context)
-            actions = _checked(np.asarray(self._policy(observation), dtype=float))
-            memory.update(handled=request[0], in_flight=Chunk(request[0], t, s, actions),
+            self._decodings[request[0]] = _Inference(
+                self._run_of(observation), request[0], t, s, threaded=self._overlap)
+            memory.update(handled=request[0], in_flight=request[0],
                           ready_at=t + self._latency)
         if memory["in_flight"] is not None and t >= memory["ready_at"] - 1e-9:
-            memory.update(result=memory["in_flight"], in_flight=None, ready_at=np.inf)
+            memory.update(result=self._publish(memory["in_flight"]), in_flight=None,
+                          ready_at=np.inf)
         state.get_mutable_abstract_state(self._state).set_value(memory)
+
+    def _publish(self, request_id: int) -> Chunk:
+        """The decoded chunk of ``request_id``, waited for; decodings of the requests it
+        replaced (R11) are forgotten, their results unread."""
+        job = self._decodings.pop(request_id, None)
+        if job is None:
+            raise RuntimeError("MotionPrior: no decoding for the request in this context; "
+                               "one prior serves one live context")
+        for older in [k for k in self._decodings if k < request_id]:
+            del self._decodings[older]
+        started = time.perf_counter()
+        actions = _checked(job.actions())
+        self.waited_seconds += time.perf_counter() - started
+        self.chunk_seconds.append(job.seconds)
+        return Chunk(job.request_id, job.t_ref, job.state, actions)
 
     def _poll_worker(self, context, state):
         memory = dict(context.get_abstract_state(self._state).get_value())
@@ -195,17 +241,21 @@ class MotionPrior(LeafSystem):
             request = self._new_request(context, memory)
             if request is not None:
                 s, observation = self._observe(context)
-                self._job = _Inference(self._policy, request[0], context.get_time(), s,
-                                       observation)
+                self._job = _Inference(self._run_of(observation), request[0],
+                                       context.get_time(), s)
                 memory.update(handled=request[0], in_flight=request[0])
         state.get_mutable_abstract_state(self._state).set_value(memory)
 
-    def finish(self, timeout: float = 5.0) -> None:
-        """Wait up to ``timeout`` for a chunk still being computed (the episode's end): its
-        thread must not use the policy while the next episode resets it."""
+    def finish(self, timeout: float | None = 5.0) -> None:
+        """Wait for chunks still being computed (the episode's end): their threads must not
+        use the policy while the next episode resets it. Worker mode waits up to
+        ``timeout``; a simulated decoding is always waited for."""
         if self._job is not None:
             self._job.wait(timeout)
             self._job = None
+        for job in self._decodings.values():
+            job.wait()
+        self._decodings.clear()
 
     def timing(self) -> dict:
         """Worker mode's chunk latencies (wall ms) and the polls held on stale frames."""
