@@ -33,7 +33,9 @@ from __future__ import annotations
 import functools
 import json
 import pickle  # nosec: lerobot's protocol pickles its messages
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -133,6 +135,7 @@ class RemotePriorPolicy:
         self._channel = grpc.insecure_channel(address, grpc_channel_options())
         self._stub = services_pb2_grpc.AsyncInferenceStub(self._channel)
         self._timestep = 0
+        self._one_at_a_time = threading.Lock()
         self.last_round_trip_s = float("nan")
         setup = RemotePolicyConfig(
             policy_type=self.config["type"], pretrained_name_or_path=server_path(self.checkpoint),
@@ -155,13 +158,25 @@ class RemotePriorPolicy:
         ``PriorPolicy.reset`` seeds the in-process decoder."""
         torch.manual_seed(seed)
 
-    def __call__(self, observation: dict) -> np.ndarray:
-        from lerobot.async_inference.helpers import TimedObservation
-        from lerobot.transport.utils import send_bytes_in_chunks
-
+    def prepare(self, observation: dict) -> Callable[[], np.ndarray]:
+        """Draw the chunk's noise now, in the caller's thread, and return the round trip,
+        which may run in another thread (as ``PriorPolicy.prepare``)."""
         # The draw SmolVLA's sample_noise makes in process (torch.normal, float32).
         noise = torch.normal(mean=0.0, std=1.0, size=self.noise_shape, dtype=torch.float32)
         noise = noise * self.noise_scale
+        return functools.partial(self._round_trip, observation, noise)
+
+    def __call__(self, observation: dict) -> np.ndarray:
+        return self.prepare(observation)()
+
+    def _round_trip(self, observation: dict, noise: torch.Tensor) -> np.ndarray:
+        with self._one_at_a_time:  # the server answers one observation at a time
+            return self._chunk(observation, noise)
+
+    def _chunk(self, observation: dict, noise: torch.Tensor) -> np.ndarray:
+        from lerobot.async_inference.helpers import TimedObservation
+        from lerobot.transport.utils import send_bytes_in_chunks
+
         raw = raw_observation(observation, self.stats.instruction, noise.numpy())
         self._timestep += 1
         timed = TimedObservation(timestamp=time.time(), timestep=self._timestep, observation=raw,

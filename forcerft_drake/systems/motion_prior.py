@@ -19,14 +19,15 @@ longer than the horizon has expired when it arrives and is replanned (R9, R10). 
 inference runs at a time; a result for a request the scheduler has since replaced (R11) is
 dropped. Worker mode holds its thread outside the context, so it serves one live context.
 
-In simulation a policy with ``prepare(observation) -> run`` (``PriorPolicy``: it draws the
-chunk's noise in ``prepare``, the only use of the random stream) has ``run()`` computed in a
-thread from the request until the publishing poll, while the simulator advances the plant
-over the simulated latency (``overlap``, default on). The chunk, its t_ref and its
-publication time are those of the sequential computation, bit for bit; only the wall time
-changes, and only where a second core is free (README, "Simulation speed"). The threads
-live outside the context, keyed by request id, so an overlapping prior also serves one live
-context; plain callables are computed in the poll, as before.
+In simulation a policy with ``prepare(observation) -> run`` (``PriorPolicy``, and
+``RemotePriorPolicy``, the policy server's client: each draws the chunk's noise in
+``prepare``, its only use of the random stream) has ``run()`` computed in a thread from the
+request until the publishing poll, while the simulator advances the plant over the
+simulated latency (``overlap``, default on). The chunk, its t_ref and its publication time
+are those of the sequential computation, bit for bit; only the wall time changes, and only
+where a second core is free (README, "Simulation speed"). The threads live outside the
+context, keyed by request id, so an overlapping prior also serves one live context; plain
+callables are computed in the poll, as before.
 
 ``set_frame_check(fresh)`` gates every query on ``fresh()`` (the hardware station's camera
 frames not older than its ``camera_max_age``): while it is false the request waits, no
