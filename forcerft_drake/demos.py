@@ -222,6 +222,7 @@ class DemoCollection:
     miss_radius: float | None = None  # expert.miss_radius, likewise
     # scene.ink_region: the wiping scenes' (any demonstrator's); None for the other tasks.
     ink_region: list[float] | None = None
+    between_strokes: str | None = None  # expert.between_strokes: the wiping expert's
     already_complete: bool = False  # a --resume that found nothing to do (not recorded)
 
     @property
@@ -303,6 +304,7 @@ def collect_demos(scenario, episodes: int | None, out: Path, first_seed: int | N
         turn_at=getattr(task, "turn_at", None) if who == EXPERT else None,
         skip_turn=getattr(task, "skip_turn", None) if who == EXPERT else None,
         stroke_order=getattr(task, "stroke_order", None) if who == EXPERT else None,
+        between_strokes=getattr(task, "between_strokes", None) if who == EXPERT else None,
         recover_height=getattr(task, "recover_height", None) if who == EXPERT else None,
         miss=getattr(task, "miss", None) if who == EXPERT else None,
         miss_radius=getattr(task, "miss_radius", None) if who == EXPERT else None,
@@ -368,7 +370,9 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
             miss_radius=saved.get("miss_radius", wanted.miss_radius),
             # Before the key existed, every wiping scene had the default region.
             ink_region=saved.get("ink_region", None if wanted.ink_region is None
-                                 else list(INK_REGION)))
+                                 else list(INK_REGION)),
+            # Before the key existed, the wiping expert lifted between strokes.
+            between_strokes=saved.get("between_strokes", wanted.between_strokes and "lift"))
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise ForceRFTError(f"{path}: not a collect-demos progress file ({error})") from None
     if episodes is not None:
@@ -381,6 +385,7 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
                             ("expert.turn_at", "turn_at"),
                             ("expert.skip_turn", "skip_turn"),
                             ("expert.stroke_order", "stroke_order"),
+                            ("expert.between_strokes", "between_strokes"),
                             ("expert.recover_height", "recover_height"),
                             ("expert.miss", "miss"), ("expert.miss_radius", "miss_radius"),
                             ("scene.ink_region", "ink_region")):

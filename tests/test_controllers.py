@@ -405,3 +405,47 @@ def test_the_wiping_expert_can_take_the_nearest_stroke_next():
     memory, _, _ = drive(task.make_controller("expert", init), s0, np.zeros(6), 0.05,
                          {"ink": np.ones(cells)})
     assert memory["stroke"] == 0 and not memory.get("reverse", False)
+
+
+def test_the_wiping_expert_can_slide_pressed_to_the_next_stroke():
+    """``expert.between_strokes: slide`` (tasks/wiping.py, BETWEEN_STROKES): at the end of a
+    clean stroke the expert keeps pressing and slides to the next stroke's start, where it
+    wipes again without lifting; after the last stroke it lifts as before. The default
+    lifts between strokes, as every earlier demonstration did."""
+    from forcerft_drake.tasks.wiping import NOMINAL_BOARD_HEIGHT
+    from forcerft_drake.tasks.wiping_passes import stroke_span
+
+    task = make_task("wiping")
+    init = next(i for i in map(task.sample_initial_state, range(50))
+                if len(i.params["strokes"]) == 3)
+    strokes = init.params["strokes"]
+    cells = sum(len(x) for x in strokes)
+    offsets = np.cumsum([0] + [len(x) for x in strokes])
+    width = np.array([init.gripper_width])
+    board_z = init.params["board"][2]
+    task.stroke_order, task.between_strokes = "nearest", "slide"
+    expert = task.make_controller("expert", init)
+    # Pressed at the far end of stroke 0, which is clean, on the pass's last leg.
+    a, b = stroke_span(strokes[0])
+    s = np.r_[expert.tcp_for([*b, board_z + 0.001]), width]
+    ink = np.ones(cells)
+    ink[offsets[0]:offsets[1]] = 0
+    pressing = {"phase": "wipe", "stroke": 0, "reverse": False, "visited": [], "leg": 1,
+                "passes": 0, "z": board_z - 0.007, "xy": list(b)}
+    memory, target, _ = drive(expert, s, np.array([0, 0, 12.0, 0, 0, 0]), 0.05,
+                              {"ink": ink}, memory=pressing)
+    assert memory["phase"] == "traverse" and memory["stroke"] != 0
+    assert memory["visited"] == [0]
+    # Still pressed: the commanded felt height below the board's top, not lifting.
+    assert expert.felt_from_tcp(target)[2] < board_z
+    # Every stroke clean: it lifts, as with the default.
+    pressed = np.array([0, 0, 12.0, 0, 0, 0])
+    memory, _, _ = drive(task.make_controller("expert", init), s, pressed, 0.05,
+                         {"ink": np.zeros(cells)}, memory=pressing)
+    assert memory["phase"] == "next"
+    task.between_strokes = "lift"
+    memory, _, _ = drive(task.make_controller("expert", init), s,
+                         np.array([0, 0, 12.0, 0, 0, 0]), 0.05, {"ink": ink}, memory=pressing)
+    assert memory["phase"] == "next" and memory["z"] < NOMINAL_BOARD_HEIGHT + 0.05
+    with pytest.raises(ValueError, match="slide with force only"):
+        type(expert)(init, use_force=False, between_strokes="slide")

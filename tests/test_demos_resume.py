@@ -223,12 +223,16 @@ def test_a_resume_that_does_not_match_is_one_line_and_changes_nothing(
     wiping = {**progress, "task": "wiping", "instruction": "wipe the whiteboard clean",
               "fixture_error": None, "turn_at": None, "skip_turn": None}
     wiping.pop("stroke_order")
+    wiping.pop("between_strokes", None)  # a file from before that key, too
     refused(wiping, ["--task", "wiping", "--set", "expert.stroke_order=nearest"],
             "expert.stroke_order listed, not nearest")
     # And the region its ink is written in; a file from before the key had the default.
     wiping.pop("ink_region", None)
     refused(wiping, ["--task", "wiping", "--set", "scene.ink_region=[0.08, 0.12]"],
             "scene.ink_region [0.2, 0.3], not [0.08, 0.12]")
+    # And how it goes between strokes; a file from before the key lifted.
+    refused(wiping, ["--task", "wiping", "--set", "expert.between_strokes=slide"],
+            "expert.between_strokes lift, not slide")
     (out / "forcerft_demos.json").write_text(json.dumps(progress))
     before = _snapshot(out)
 

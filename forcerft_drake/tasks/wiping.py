@@ -33,6 +33,13 @@ INK_COLOR = np.array([0.05, 0.1, 0.55, 1.0])
 # a camera sees, so from one initial view the demonstrations (R7) head for any of two or
 # three strokes; the nearest one is a function of the observation (docs/prior.md).
 STROKE_ORDERS = ("listed", "nearest")
+# How the expert goes from a clean stroke to the next (scenario key expert.between_strokes):
+# "lift", up to the hover height and down again by touch, or "slide", pressed, across the
+# board to the next stroke's start. The expert lifts where its privileged view says a stroke
+# is clean, which a camera hardly sees under the eraser, so priors trained on lifts plan a
+# lift anywhere in contact (docs/prior.md, session 33); sliding, the demonstrations lift
+# once, when the board is clean.
+BETWEEN_STROKES = ("lift", "slide")
 # The board region (x, y extents in m, centred on the board) in which the strokes are
 # written (scenario key scene.ink_region). The default spreads two or three strokes over
 # 20 x 30 cm of the 40 x 50 cm board, anywhere; the paper's board carries one written text
@@ -47,6 +54,7 @@ class Wiping(Task):
     time_limit = 180.0
     held_object = "eraser"
     stroke_order = "listed"  # the expert's (STROKE_ORDERS; scenario.scenario_task sets it)
+    between_strokes = "lift"  # the expert's (BETWEEN_STROKES; likewise)
     ink_region = INK_REGION  # the scene's (scenario.scenario_task sets it)
 
     def sample_initial_state(self, seed: int) -> InitialState:
@@ -151,9 +159,10 @@ class Wiping(Task):
     def make_controller(self, kind: str, init: InitialState):
         if kind == "idle":
             return IdleController(init)
-        return WipingController(init, use_force=(kind == "expert"),
-                                stroke_order=self.stroke_order if kind == "expert"
-                                else "listed")
+        expert = kind == "expert"
+        return WipingController(init, use_force=expert,
+                                stroke_order=self.stroke_order if expert else "listed",
+                                between_strokes=self.between_strokes if expert else "lift")
 
     def connect_controller(self, builder, station, controller) -> None:
         if isinstance(controller, WipingController):
@@ -180,15 +189,22 @@ class WipingController(ScriptedController):
     """Wipes stroke by stroke. The expert finds the board by touch, regulates the press force
     from the wrist wrench and repeats passes until its (privileged) view of the ink says the
     stroke is clean; the nominal controller presses to the nominal board height and makes a
-    fixed two passes per stroke."""
+    fixed two passes per stroke. ``between_strokes``: BETWEEN_STROKES ("slide" needs the
+    force regulation, so the expert's only)."""
 
-    def __init__(self, init: InitialState, use_force: bool, stroke_order: str = "listed"):
+    def __init__(self, init: InitialState, use_force: bool, stroke_order: str = "listed",
+                 between_strokes: str = "lift"):
         super().__init__(init)
         if stroke_order not in STROKE_ORDERS:
             raise ValueError(f"stroke_order {stroke_order!r} is not one of "
                              f"{', '.join(STROKE_ORDERS)}")
+        if between_strokes not in BETWEEN_STROKES or (between_strokes == "slide"
+                                                      and not use_force):
+            raise ValueError(f"between_strokes {between_strokes!r}: one of "
+                             f"{', '.join(BETWEEN_STROKES)}, and slide with force only")
         self.use_force = use_force
         self.stroke_order = stroke_order
+        self.between_strokes = between_strokes
         self._ink = self.DeclareVectorInputPort(
             "ink", sum(len(s) for s in init.params["strokes"]))
         self.grasp = EraserGrasp(init.params["grasp"])
@@ -218,6 +234,21 @@ class WipingController(ScriptedController):
                     best = (distance, k, reverse)
         return None if best is None else best[1:]
 
+    def _following(self, memory, k, felt_xy, ink, offsets) -> tuple[int, bool] | None:
+        """The stroke to wipe after stroke ``k`` and whether its pass starts at the far end
+        of its listed cells, or None when none is left."""
+        if self.stroke_order == "nearest":
+            visited = [*memory["visited"], k]
+            memory["visited"] = visited
+            left = [j for j in range(len(self.strokes)) if j not in visited and (
+                not self.use_force or np.any(ink[offsets[j]:offsets[j + 1]] > 0))]
+            return self._nearest(felt_xy, left)
+        nxt = k + 1
+        if self.use_force:
+            while nxt < len(self.strokes) and not np.any(ink[offsets[nxt]:offsets[nxt + 1]] > 0):
+                nxt += 1
+        return (nxt, False) if nxt < len(self.strokes) else None
+
     def decide(self, t, s, w, memory, context):
         ink = self._ink.Eval(context)
         offsets = np.cumsum([0] + [len(x) for x in self.strokes])
@@ -228,7 +259,7 @@ class WipingController(ScriptedController):
         phase = memory.setdefault("phase", "approach")
         k = memory.setdefault("stroke", 0)
         hover = NOMINAL_BOARD_HEIGHT + 0.05
-        if phase in ("approach", "touch", "wipe"):
+        if phase in ("approach", "touch", "wipe", "traverse"):
             a, b = self._stroke_span(k, memory.get("reverse", False))
         if phase == "approach":
             goal = np.array([*a, hover])
@@ -247,9 +278,16 @@ class WipingController(ScriptedController):
                 if memory["z"] <= NOMINAL_BOARD_HEIGHT - 0.012 + 1e-9:
                     memory["phase"] = "wipe"
             return self.tcp_for([*a, memory["z"]]), 0.0
-        if phase == "wipe":
+        if phase in ("wipe", "traverse"):
             if self.use_force:  # integral force regulation on the press depth
                 memory["z"] += 2.0e-4 * float(np.clip(w[2] - self.target_force, -10, 10))
+        if phase == "traverse":  # pressed, to the next stroke's start
+            xy, arrived = slide_toward(memory["xy"], a, felt[:2])
+            memory["xy"] = list(xy)
+            if arrived:
+                memory.update(phase="wipe", passes=0, leg=1)
+            return self.tcp_for([*xy, memory["z"]]), 0.0
+        if phase == "wipe":
             goal = b if memory["leg"] == 1 else a
             xy, arrived = slide_toward(memory.get("xy", felt[:2]), goal, felt[:2])
             memory["xy"] = list(xy)
@@ -260,28 +298,23 @@ class WipingController(ScriptedController):
                 done = (not np.any(stroke_ink > 0)) if self.use_force \
                     else memory["passes"] >= 2
                 if done or memory["passes"] >= 12:
-                    memory.pop("xy")
-                    memory.update(phase="next", z=float(felt[2]) + 0.02)
+                    following = None
+                    if self.between_strokes == "slide":
+                        following = self._following(memory, k, felt[:2], ink, offsets)
+                    if following is not None:
+                        memory.update(phase="traverse", stroke=following[0],
+                                      reverse=following[1])
+                    else:
+                        memory.pop("xy")
+                        memory.update(phase="next", z=float(felt[2]) + 0.02)
             return self.tcp_for([*xy, memory["z"]]), 0.0
         if phase == "next":
             memory["z"] += 0.01
             if memory["z"] >= hover - 1e-9 or felt[2] > hover - 0.005:
-                if self.stroke_order == "nearest":
-                    visited = [*memory["visited"], k]
-                    left = [j for j in range(len(self.strokes)) if j not in visited and (
-                        not self.use_force or np.any(ink[offsets[j]:offsets[j + 1]] > 0))]
-                    choice = self._nearest(felt[:2], left)
-                    memory["visited"] = visited
-                    nxt, reverse = choice if choice is not None else (len(self.strokes),
-                                                                       False)
-                else:
-                    nxt, reverse = k + 1, False
-                    if self.use_force:
-                        while nxt < len(self.strokes) and not np.any(
-                                ink[offsets[nxt]:offsets[nxt + 1]] > 0):
-                            nxt += 1
-                if nxt < len(self.strokes):
-                    memory.update(phase="approach", stroke=nxt, reverse=reverse)
+                following = self._following(memory, k, felt[:2], ink, offsets)
+                if following is not None:
+                    memory.update(phase="approach", stroke=following[0],
+                                  reverse=following[1])
                 else:
                     memory.update(phase="stop", hold=[*felt[:2], hover])
             return self.tcp_for([*felt[:2], min(memory["z"], hover)]), 0.0
