@@ -408,10 +408,10 @@ def test_the_wiping_expert_can_take_the_nearest_stroke_next():
 
 
 def test_the_wiping_expert_can_slide_pressed_to_the_next_stroke():
-    """``expert.between_strokes: slide`` (tasks/wiping.py, BETWEEN_STROKES): at the end of a
-    clean stroke the expert keeps pressing and slides to the next stroke's start, where it
-    wipes again without lifting; after the last stroke it lifts as before. The default
-    lifts between strokes, as every earlier demonstration did."""
+    """R28 wiping, ``expert.between_strokes: slide`` (tasks/wiping.py, BETWEEN_STROKES): at
+    the end of a clean stroke the expert keeps pressing and slides to the next stroke's
+    start, where it wipes again without lifting; after the last stroke it lifts as before.
+    The default lifts between strokes, as every earlier demonstration did."""
     from forcerft_drake.tasks.wiping import NOMINAL_BOARD_HEIGHT
     from forcerft_drake.tasks.wiping_passes import stroke_span
 

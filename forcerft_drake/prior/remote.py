@@ -44,7 +44,7 @@ import torch
 from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.prior.backbone import REPO_ROOT
 from forcerft_drake.prior.demo_data import IMAGE_KEYS, STATE_KEY, WRENCH_KEY, PriorStats
-from forcerft_drake.prior.runtime import CAMERA_KEYS
+from forcerft_drake.prior.runtime import CAMERA_KEYS, scaled_noise
 
 # = dataset_check.STATE_NAMES / WRENCH_NAMES: the raw observation's value names, as a lerobot
 # robot names its motors (lerobot's build_dataset_frame reads the state from them).
@@ -161,9 +161,7 @@ class RemotePriorPolicy:
     def prepare(self, observation: dict) -> Callable[[], np.ndarray]:
         """Draw the chunk's noise now, in the caller's thread, and return the round trip,
         which may run in another thread (as ``PriorPolicy.prepare``)."""
-        # The draw SmolVLA's sample_noise makes in process (torch.normal, float32).
-        noise = torch.normal(mean=0.0, std=1.0, size=self.noise_shape, dtype=torch.float32)
-        noise = noise * self.noise_scale
+        noise = scaled_noise(self.noise_scale, self.chunk_size, self.noise_shape[2])
         return functools.partial(self._round_trip, observation, noise)
 
     def __call__(self, observation: dict) -> np.ndarray:
