@@ -203,6 +203,12 @@ class DemoChunks:
         return ((last >= 0) & (self.episode[before] == self.episode[self.starts])
                 & (self.timestamps[self.starts] - self.timestamps[before] <= seconds + 1e-9))
 
+    def finishing(self, seconds: float) -> np.ndarray:
+        """Of ``starts``, those within ``seconds`` before the last frame of their episode (at
+        it included): where the demonstrator finishes the task."""
+        ends = self.timestamps[self.episode_end[self.starts]]
+        return ends - self.timestamps[self.starts] <= seconds + 1e-9
+
     def _decode(self, dataset, key: str) -> torch.Tensor:
         """Every frame of ``key``, in table order. Each video file is decoded once from the
         start (lerobot's per-query decoder re-seeks and costs ~100x more per frame here)."""

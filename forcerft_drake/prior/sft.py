@@ -55,25 +55,38 @@ class SFTConfig:
     # (docs/prior.md, "Session 26"). At 1 the draw is bit-identical to before.
     recovery_weight: float = 1.0
     recovery_seconds: float = 2.0
+    # Chunks that start within final_seconds before their demonstration's last frame (how
+    # the demonstrator finishes: wiping's final lift off a clean board, docs/prior.md
+    # "Session 35") are drawn final_weight times as often: the same kind of deviation from
+    # R7; the two weights multiply where both apply.
+    final_weight: float = 1.0
+    final_seconds: float = 1.5
 
 
 # Settings added after the first checkpoints were written: what those runs used.
 _OLDER_RUNS = {"init_from": None, "backbone": TINY_BACKBONE, "freeze_vision_encoder": False,
-               "gate_lr": None, "recovery_weight": 1.0, "recovery_seconds": 2.0}
+               "gate_lr": None, "recovery_weight": 1.0, "recovery_seconds": 2.0,
+               "final_weight": 1.0, "final_seconds": 1.5}
 
 
 def start_weights(demos: DemoChunks, config: SFTConfig) -> np.ndarray | None:
     """The probability of each of ``demos.starts`` being drawn, or None for R7's uniform
     draw."""
-    if config.recovery_weight == 1.0:
+    if config.recovery_weight == 1.0 and config.final_weight == 1.0:
         return None
-    if config.recovery_weight <= 0:
-        raise ForceRFTError(f"--recovery-weight must be > 0, got {config.recovery_weight:g}")
-    recovering = demos.recovering(config.recovery_seconds)
-    if not recovering.any():
-        raise ForceRFTError("--recovery-weight: the demonstrations mark no injected noise "
-                            "(no frame has imitable 0), so there is no recovery to weight")
-    weights = np.where(recovering, config.recovery_weight, 1.0)
+    for name in ("recovery_weight", "recovery_seconds", "final_weight", "final_seconds"):
+        if getattr(config, name) <= 0:
+            raise ForceRFTError(f"--{name.replace('_', '-')} must be > 0, got "
+                                f"{getattr(config, name):g}")
+    weights = np.ones(len(demos.starts))
+    if config.recovery_weight != 1.0:
+        recovering = demos.recovering(config.recovery_seconds)
+        if not recovering.any():
+            raise ForceRFTError("--recovery-weight: the demonstrations mark no injected noise "
+                                "(no frame has imitable 0), so there is no recovery to weight")
+        weights[recovering] *= config.recovery_weight
+    if config.final_weight != 1.0:
+        weights[demos.finishing(config.final_seconds)] *= config.final_weight
     return weights / weights.sum()
 
 
@@ -222,6 +235,7 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
     summary = {"dataset": str(dataset_dir), "task": task, "config": asdict(config),
                "frames": demos.size, "chunk_starts": len(demos.starts),
                "recovering_starts": int(demos.recovering(config.recovery_seconds).sum()),
+               "finishing_starts": int(demos.finishing(config.final_seconds).sum()),
                "final_loss_mean_last_500": float(np.mean(losses[-500:])),
                "update_time_median_s": float(np.median(step_times)) if step_times else None,
                "updates_this_run": len(step_times),
