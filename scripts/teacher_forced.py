@@ -30,6 +30,11 @@ predicted targets lie from the labels (issue 10's diagnosis, docs/prior.md "Sess
   ``--samples K`` drawn ones, and how often each plans to rise by more than 5 mm: a prior
   that alternates between pressing and lifting in closed loop (docs/prior.md, "Session
   33": wiping) draws lifts here.
+- ``--finishing N``: instead, the first N episodes' finish: the chunk starts 0.5 s and 0.2 s
+  before each episode's last frame in contact (f_z > 2 N), where the expert is about to
+  make its final lift (wiping: off the clean board). The label's and the chunk's height at
+  slot 49 relative to the state, deterministic and ``--samples K`` drawn, and how often
+  each rises by more than 20 mm (docs/prior.md, "Session 35": ``--final-weight``).
 The decoder starts from x_1 = 0 (noise_scale 0), so the figures do not depend on a seed.
 """
 
@@ -61,6 +66,7 @@ def main() -> None:
     parser.add_argument("--pressed-turns", type=int, default=0, metavar="N")
     parser.add_argument("--whole", type=int, default=0, metavar="N")
     parser.add_argument("--pressing", type=int, default=0, metavar="N")
+    parser.add_argument("--finishing", type=int, default=0, metavar="N")
     parser.add_argument("--samples", type=int, default=0, metavar="K",
                         help="with --whole: also K chunks drawn with SmolVLA's noise (torch "
                         "seed 0): how often their move points the expert's way")
@@ -76,6 +82,9 @@ def main() -> None:
         return
     if args.pressing:
         pressing(prior, chunks, args.pressing, args.samples)
+        return
+    if args.finishing:
+        finishing(prior, chunks, args.finishing, args.samples)
         return
     lateral, yaw = [], []
     for episode in np.unique(chunks.episode)[:args.episodes]:
@@ -175,6 +184,29 @@ def _within_45(move: np.ndarray, reference: np.ndarray) -> bool:
     return bool(norm > 0 and move @ reference / norm >= np.cos(np.pi / 4))
 
 
+def finishing(prior, chunks: DemoChunks, episodes: int, samples: int) -> None:
+    picked = []
+    for episode in np.unique(chunks.episode)[:episodes]:
+        rows = np.flatnonzero(chunks.episode == episode)
+        pressed = rows[chunks.wrenches[rows, 2] > 2.0]
+        if len(pressed):
+            picked += [i for i in (pressed[-1] - 15, pressed[-1] - 6) if chunks.imitable[i]]
+    sampler = PriorPolicy(prior.checkpoint, noise_scale=1.0) if samples else None
+    if sampler is not None:
+        sampler.reset(0)
+    rises = []  # per frame: label, deterministic, K draws; slot 49 height - state (mm)
+    for i in picked:
+        obs, z = observation(chunks, i), chunks.states[i, 2]
+        plans = [chunks.chunk(i)[0], from_model(prior(obs), chunks.states[i],
+                                                prior.stats.action)]
+        plans += [from_model(sampler(obs), chunks.states[i], sampler.stats.action)
+                  for _ in range(samples)]
+        rises.append([1000 * (plan[49, 2] - z) for plan in plans])
+    _print_rises(np.array(rises), samples, 49, 20.0,
+                 f"{len(rises)} chunk starts 0.5 s and 0.2 s before the last frame in contact "
+                 f"of {min(episodes, len(np.unique(chunks.episode)))} episodes.")
+
+
 def pressing(prior, chunks: DemoChunks, limit: int, samples: int) -> None:
     starts = [i for i in chunks.starts if chunks.wrenches[i, 2] > 2.0
               and chunks.chunk(i)[0][:10, 2].max() - chunks.states[i, 2] < 0.002]
@@ -191,15 +223,19 @@ def pressing(prior, chunks: DemoChunks, limit: int, samples: int) -> None:
         plans += [from_model(sampler(obs), chunks.states[i], sampler.stats.action)
                   for _ in range(samples)]
         rises.append([1000 * (plan[9, 2] - z) for plan in plans])
-    r = np.array(rises)
-    print(f"{len(starts)} imitable chunk starts press (f_z > 2 N) and stay down through "
-          f"slot 9; {len(r)} of them, evenly spaced. Slot 9 height - state (mm), median "
-          "[p10, p90], and the share that rises > 5 mm:")
+    _print_rises(np.array(rises), samples, 9, 5.0,
+                 f"{len(starts)} imitable chunk starts press (f_z > 2 N) and stay down "
+                 f"through slot 9; {len(rises)} of them, evenly spaced.")
+
+
+def _print_rises(r: np.ndarray, samples: int, slot: int, rise_mm: float, what: str) -> None:
+    print(f"{what} Slot {slot} height - state (mm), median [p10, p90], and the share that "
+          f"rises > {rise_mm:g} mm:")
     for name, column in (("label", r[:, :1]), ("deterministic", r[:, 1:2]),
                          (f"{samples} draws", r[:, 2:])):
         if column.size:
             print(f"  {name:14s} {np.median(column):7.1f} [{np.percentile(column, 10):6.1f}, "
-                  f"{np.percentile(column, 90):6.1f}]  rises {np.mean(column > 5):.0%}")
+                  f"{np.percentile(column, 90):6.1f}]  rises {np.mean(column > rise_mm):.0%}")
 
 
 def pressed_turns(prior, chunks: DemoChunks, limit: int) -> None:
