@@ -11,6 +11,12 @@ settings.register_profile("forcerft", deadline=None)
 settings.load_profile("forcerft")
 
 
+def pytest_collection_modifyitems(config, items):
+    """The long tests first (``runs_first``): the README's command runs the suite on two
+    workers (``-n 2 --dist worksteal``), and one started last would run alone at the end."""
+    items.sort(key=lambda item: item.get_closest_marker("runs_first") is None)
+
+
 @pytest.fixture(scope="session")
 def plug_demos(tmp_path_factory):
     """One recorded expert demonstration of plug insertion (seed 0) as a LeRobotDataset."""

@@ -334,11 +334,7 @@ def test_frames_marked_not_imitable_start_no_chunk_and_an_old_dataset_resumes(
     assert p.sum() == pytest.approx(1.0)
     assert set(np.flatnonzero(p == p.max())) == set(np.flatnonzero(chunks.recovering(0.05)))
     assert p.max() == pytest.approx(4 * p.min())
-    # The finish (train-prior --final-weight, likewise a deviation): the starts within 0.05 s
-    # of their episode's last frame are its last two frames at 30 fps.
-    finishing = chunks.starts[chunks.finishing(0.05)]
-    assert set(finishing.tolist()) == {i for ep in (0, 1)
-                                       for i in np.flatnonzero(chunks.episode == ep)[-2:]}
+    # The finish (train-prior --final-weight, likewise a deviation), combined with it.
     q = start_weights(chunks, SFTConfig(final_weight=3.0, final_seconds=0.05))
     assert set(np.flatnonzero(q == q.max())) == set(np.flatnonzero(chunks.finishing(0.05)))
     assert q.max() == pytest.approx(3 * q.min()) and q.sum() == pytest.approx(1.0)

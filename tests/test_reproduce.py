@@ -172,6 +172,7 @@ def test_dry_run_states_units_and_time(tmp_path, capsys):
     assert cli.main(["reproduce", "--out", str(tmp_path / "r"), "--tasks", "juggling"]) == 2
 
 
+@pytest.mark.runs_first
 def test_a_tiny_real_plan_end_to_end(tmp_path):
     """The real units: plug insertion, 2 trials, 1-minute online budgets (R29, R30). The
     report's Table I counts are those of the trial result files. 121 s alone on the 2-core

@@ -3,13 +3,14 @@ and resumable, atomically written checkpoints."""
 
 import json
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
 
 import forcerft_drake.prior.sft as sft
 from forcerft_drake.errors import ForceRFTError
-from forcerft_drake.prior.demo_data import STATS_FILE, PriorStats
+from forcerft_drake.prior.demo_data import STATS_FILE, DemoChunks, PriorStats
 from forcerft_drake.prior.sft import SFTConfig, learning_rate, train_prior
 
 
@@ -28,6 +29,29 @@ def test_r7_learning_rate_schedule():
 
 def _weights(path):
     return load_file(str(path / "model.safetensors"))
+
+
+def test_the_finish_is_the_chunk_starts_before_the_last_contact():
+    """train-prior --final-weight (a deviation from R7's uniform draw, docs/prior.md
+    "Session 35"): the starts within T s before each episode's last frame pressing with
+    f_z > 2 N, not the lift after it (chunks padded with the hover target), nor a press
+    earlier in the episode; an episode that never touches finishes at its last frame."""
+    chunks = DemoChunks.__new__(DemoChunks)
+    fz = [0, 5, 5, 0, 0, 5, 5, 5, 0, 0, 0, 0,  # episode 0: two presses, then the lift
+          0, 0, 0, 0]  # episode 1: no contact
+    chunks.size = len(fz)
+    chunks.wrenches = np.zeros((chunks.size, 6))
+    chunks.wrenches[:, 2] = fz
+    chunks.episode = np.array([0] * 12 + [1] * 4)
+    chunks.timestamps = np.r_[np.arange(12), np.arange(4)] / 10.0
+    chunks.episode_end = np.where(chunks.episode == 0, 11, 15)
+    chunks.imitable = np.ones(chunks.size, dtype=bool)
+    chunks.imitable[6] = False
+    chunks.starts = np.flatnonzero(chunks.imitable)
+    finishing = set(chunks.starts[chunks.finishing(0.25)].tolist())
+    assert finishing == {5, 7, 13, 14, 15}  # 6 is no start; 8-11 come after the press
+    p = sft.start_weights(chunks, SFTConfig(final_weight=5.0, final_seconds=0.25))
+    assert p[chunks.finishing(0.25)] == pytest.approx(5 * p[~chunks.finishing(0.25)].max())
 
 
 def test_r7_interrupted_training_resumes_to_the_same_weights(plug_demos, tmp_path,

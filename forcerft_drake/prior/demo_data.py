@@ -139,6 +139,10 @@ def open_demos(path: str | Path):
                             f"{str(error).splitlines()[0] if str(error) else ''})") from None
 
 
+# N of pressing on the fixture (the wrist wrench's f_z) that counts as contact for
+# DemoChunks.finishing, as the diagnostics of docs/prior.md count it.
+FINISH_CONTACT_FORCE = 2.0
+
 DEMO_SUMMARY_FILE = "forcerft_demos.json"  # = demos.DEMO_SUMMARY (a test keeps them equal)
 
 
@@ -204,10 +208,19 @@ class DemoChunks:
                 & (self.timestamps[self.starts] - self.timestamps[before] <= seconds + 1e-9))
 
     def finishing(self, seconds: float) -> np.ndarray:
-        """Of ``starts``, those within ``seconds`` before the last frame of their episode (at
-        it included): where the demonstrator finishes the task."""
-        ends = self.timestamps[self.episode_end[self.starts]]
-        return ends - self.timestamps[self.starts] <= seconds + 1e-9
+        """Of ``starts``, those within ``seconds`` before their episode's last frame in contact
+        (f_z > FINISH_CONTACT_FORCE; its last frame where it never touches), that frame
+        included: where the demonstrator decides how to finish, such as wiping's final lift.
+        Not the frames after it: their chunks are padded with the final target (lerobot's
+        padding), so weighting them teaches holding still at the hover height where every
+        episode starts (docs/prior.md, "Session 35")."""
+        last = np.empty(self.size, dtype=int)
+        for end in np.unique(self.episode_end):
+            rows = np.flatnonzero(self.episode_end == end)
+            touching = rows[self.wrenches[rows, 2] > FINISH_CONTACT_FORCE]
+            last[rows] = touching[-1] if len(touching) else end
+        until = self.timestamps[last[self.starts]] - self.timestamps[self.starts]
+        return (until >= -1e-9) & (until <= seconds + 1e-9)
 
     def _decode(self, dataset, key: str) -> torch.Tensor:
         """Every frame of ``key``, in table order. Each video file is decoded once from the

@@ -55,18 +55,18 @@ class SFTConfig:
     # (docs/prior.md, "Session 26"). At 1 the draw is bit-identical to before.
     recovery_weight: float = 1.0
     recovery_seconds: float = 2.0
-    # Chunks that start within final_seconds before their demonstration's last frame (how
-    # the demonstrator finishes: wiping's final lift off a clean board, docs/prior.md
-    # "Session 35") are drawn final_weight times as often: the same kind of deviation from
-    # R7; the two weights multiply where both apply.
+    # Chunks that start within final_seconds before their demonstration's last contact
+    # (DemoChunks.finishing: how the demonstrator finishes, wiping's final lift off a clean
+    # board, docs/prior.md "Session 35") are drawn final_weight times as often: the same
+    # kind of deviation from R7; the two weights multiply where both apply.
     final_weight: float = 1.0
-    final_seconds: float = 1.5
+    final_seconds: float = 1.0
 
 
 # Settings added after the first checkpoints were written: what those runs used.
 _OLDER_RUNS = {"init_from": None, "backbone": TINY_BACKBONE, "freeze_vision_encoder": False,
                "gate_lr": None, "recovery_weight": 1.0, "recovery_seconds": 2.0,
-               "final_weight": 1.0, "final_seconds": 1.5}
+               "final_weight": 1.0, "final_seconds": 1.0}
 
 
 def start_weights(demos: DemoChunks, config: SFTConfig) -> np.ndarray | None:
