@@ -20,10 +20,26 @@ def dot_program() -> str:
     raise ForceRFTError("no dot program found: install graphviz or graphviz-pure")
 
 
+class _DotSource(pydot.Dot):
+    """A graph given as DOT text, rendered by pydot as it is. ``pydot.graph_from_dot_data``
+    would parse it first with pyparsing only for ``create`` to write it back: ~1 s of the
+    main command's start for an episode diagram (README, "Simulation speed")."""
+
+    def __init__(self, source: str):
+        super().__init__()
+        self._source = source
+
+    def to_string(self, indent="", indent_level=1) -> str:
+        return self._source
+
+
 def render_graphviz(dot_source: str, fmt: str) -> bytes:
     if fmt not in ("svg", "png"):
         raise ForceRFTError(f"unsupported diagram format {fmt!r} (use .svg or .png)")
-    graphs = pydot.graph_from_dot_data(dot_source)
-    if not graphs:
+    if not dot_source.lstrip().startswith(("digraph", "graph", "strict")):
         raise ForceRFTError("could not parse the diagram's graphviz description")
-    return graphs[0].create(prog=dot_program(), format=fmt)
+    try:
+        return _DotSource(dot_source).create(prog=dot_program(), format=fmt)
+    except AssertionError as error:  # pydot's report of a dot program that failed
+        raise ForceRFTError(f"the dot program could not render the diagram: "
+                            f"{str(error).splitlines()[0] if str(error) else ''}") from None

@@ -137,3 +137,22 @@ def test_run_writes_summary_replay_and_diagram(tmp_path):
     html = (out / "replay.html").read_text()
     assert html.startswith("<!DOCTYPE html>") or "<html" in html[:200]
     assert "<svg" in (out / "diagram.svg").read_text()
+
+
+def test_a_diagram_renders_as_pydot_renders_its_parsed_graph():
+    """render_graphviz hands pydot the DOT text as it is (no pyparsing round trip, ~2 s of
+    the main command's start): the same SVG bytes as pydot's parse-then-create, and a
+    one-line error for text that is not a graph."""
+    import pydot
+
+    from forcerft_drake.errors import ForceRFTError
+    from forcerft_drake.render import dot_program, render_graphviz
+
+    source = 'digraph _1 {\n rankdir=LR;\n a [label="plant"];\n b [label="prior"];\n a -> b;\n}\n'
+    parsed = pydot.graph_from_dot_data(source)[0].create(prog=dot_program(), format="svg")
+    assert render_graphviz(source, "svg") == parsed
+    assert render_graphviz(source, "png")[:4] == b"\x89PNG"
+    with pytest.raises(ForceRFTError, match="graphviz description"):
+        render_graphviz("not a graph", "svg")
+    with pytest.raises(ForceRFTError, match="could not render"):
+        render_graphviz("digraph { a -> }", "svg")
