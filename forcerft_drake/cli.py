@@ -687,12 +687,12 @@ def build_parser() -> argparse.ArgumentParser:
                        help="how long after the noise a chunk start counts as recovery "
                        "(default 2)")
     train.add_argument("--final-weight", type=float, default=1.0, metavar="K",
-                       help="draw the chunks that start within --final-seconds of their "
-                       "demonstration's end (how it finishes, e.g. wiping's final lift) K times "
-                       "as often (default 1: R7's uniform draw)")
-    train.add_argument("--final-seconds", type=float, default=1.5, metavar="T",
-                       help="how close to a demonstration's end a chunk start counts as "
-                       "finishing (default 1.5)")
+                       help="draw the chunks that start within --final-seconds before their "
+                       "demonstration's last contact (f_z > 2 N: how it finishes, e.g. wiping's "
+                       "final lift) K times as often (default 1: R7's uniform draw)")
+    train.add_argument("--final-seconds", type=float, default=1.0, metavar="T",
+                       help="how long before the last contact a chunk start counts as "
+                       "finishing (default 1)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(func=cmd_train_prior)
 

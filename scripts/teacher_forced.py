@@ -191,19 +191,8 @@ def finishing(prior, chunks: DemoChunks, episodes: int, samples: int) -> None:
         pressed = rows[chunks.wrenches[rows, 2] > 2.0]
         if len(pressed):
             picked += [i for i in (pressed[-1] - 15, pressed[-1] - 6) if chunks.imitable[i]]
-    sampler = PriorPolicy(prior.checkpoint, noise_scale=1.0) if samples else None
-    if sampler is not None:
-        sampler.reset(0)
-    rises = []  # per frame: label, deterministic, K draws; slot 49 height - state (mm)
-    for i in picked:
-        obs, z = observation(chunks, i), chunks.states[i, 2]
-        plans = [chunks.chunk(i)[0], from_model(prior(obs), chunks.states[i],
-                                                prior.stats.action)]
-        plans += [from_model(sampler(obs), chunks.states[i], sampler.stats.action)
-                  for _ in range(samples)]
-        rises.append([1000 * (plan[49, 2] - z) for plan in plans])
-    _print_rises(np.array(rises), samples, 49, 20.0,
-                 f"{len(rises)} chunk starts 0.5 s and 0.2 s before the last frame in contact "
+    _print_rises(_rises(prior, chunks, picked, samples, 49), samples, 49, 20.0,
+                 f"{len(picked)} chunk starts 0.5 s and 0.2 s before the last frame in contact "
                  f"of {min(episodes, len(np.unique(chunks.episode)))} episodes.")
 
 
@@ -212,20 +201,26 @@ def pressing(prior, chunks: DemoChunks, limit: int, samples: int) -> None:
               and chunks.chunk(i)[0][:10, 2].max() - chunks.states[i, 2] < 0.002]
     picked = np.asarray(starts)[np.linspace(0, len(starts) - 1, min(limit, len(starts)))
                                 .round().astype(int)]
+    _print_rises(_rises(prior, chunks, picked, samples, 9), samples, 9, 5.0,
+                 f"{len(starts)} imitable chunk starts press (f_z > 2 N) and stay down "
+                 f"through slot 9; {len(picked)} of them, evenly spaced.")
+
+
+def _rises(prior, chunks: DemoChunks, picked, samples: int, slot: int) -> np.ndarray:
+    """Per frame: the label's, the deterministic chunk's and K drawn chunks' height at
+    ``slot`` relative to the state, in mm."""
     sampler = PriorPolicy(prior.checkpoint, noise_scale=1.0) if samples else None
     if sampler is not None:
         sampler.reset(0)
-    rises = []  # per frame: label, deterministic, K draws; slot 9 height - state (mm)
+    rises = []
     for i in picked:
         obs, z = observation(chunks, i), chunks.states[i, 2]
         plans = [chunks.chunk(i)[0], from_model(prior(obs), chunks.states[i],
                                                 prior.stats.action)]
         plans += [from_model(sampler(obs), chunks.states[i], sampler.stats.action)
                   for _ in range(samples)]
-        rises.append([1000 * (plan[9, 2] - z) for plan in plans])
-    _print_rises(np.array(rises), samples, 9, 5.0,
-                 f"{len(starts)} imitable chunk starts press (f_z > 2 N) and stay down "
-                 f"through slot 9; {len(rises)} of them, evenly spaced.")
+        rises.append([1000 * (plan[slot, 2] - z) for plan in plans])
+    return np.array(rises)
 
 
 def _print_rises(r: np.ndarray, samples: int, slot: int, rise_mm: float, what: str) -> None:
