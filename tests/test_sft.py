@@ -109,3 +109,16 @@ def test_gate_learning_rate_is_a_group_of_its_own(plug_demos, tmp_path):
     with pytest.raises(ForceRFTError, match="needs the force prior"):
         train_prior(plug_demos, tmp_path / "sft", SFTConfig(use_force=False, steps=1,
                                                             gate_lr=1e-2), progress=False)
+
+
+def test_train_prior_flags_default_to_the_sft_config():
+    """The CLI's defaults are SFTConfig's (R7's recipe, the weights at 1), so a run of
+    `forcerft train-prior` without flags and a config built in Python train alike."""
+    from forcerft_drake.cli import build_parser
+
+    args = build_parser().parse_args(["train-prior", "--dataset", "D", "--out", "O"])
+    c = SFTConfig()
+    for flag in ("steps", "seed", "recovery_weight", "recovery_seconds", "final_weight",
+                 "final_seconds", "gate_lr", "init_from"):
+        assert getattr(args, flag) == getattr(c, flag), flag
+    assert args.freeze_vision == c.freeze_vision_encoder
