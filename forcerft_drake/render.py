@@ -22,8 +22,8 @@ def dot_program() -> str:
 
 class _DotSource(pydot.Dot):
     """A graph given as DOT text, rendered by pydot as it is. ``pydot.graph_from_dot_data``
-    would parse it first with pyparsing only for ``create`` to write it back: ~1 s of the
-    main command's start for an episode diagram (README, "Simulation speed")."""
+    would parse it first with pyparsing only for ``create`` to write it back: ~2 s of every
+    ``run``'s start for its depth-2 episode diagram (README, "Simulation speed")."""
 
     def __init__(self, source: str):
         super().__init__()

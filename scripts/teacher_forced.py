@@ -44,7 +44,7 @@ import numpy as np
 import torch
 
 from forcerft_drake.actions import from_model, wrap_angle
-from forcerft_drake.prior.demo_data import IMAGE_KEYS, DemoChunks, open_demos
+from forcerft_drake.prior.demo_data import FINISH_CONTACT_FORCE, IMAGE_KEYS, DemoChunks, open_demos
 from forcerft_drake.prior.runtime import PriorPolicy
 
 
@@ -188,7 +188,7 @@ def finishing(prior, chunks: DemoChunks, episodes: int, samples: int) -> None:
     picked = []
     for episode in np.unique(chunks.episode)[:episodes]:
         rows = np.flatnonzero(chunks.episode == episode)
-        pressed = rows[chunks.wrenches[rows, 2] > 2.0]
+        pressed = rows[chunks.wrenches[rows, 2] > FINISH_CONTACT_FORCE]  # as --final-weight
         if len(pressed):
             picked += [i for i in (pressed[-1] - 15, pressed[-1] - 6) if chunks.imitable[i]]
     _print_rises(_rises(prior, chunks, picked, samples, 49), samples, 49, 20.0,
