@@ -23,7 +23,7 @@ default. Sections:
   turn and recovers from the socket top; plug insertion and ring-on-peg: ``miss``, the
   probability that it misses the fixture's axis by up to ``miss_radius`` and recovers from
   the fixture's top, and ``recover_height``, where it recovers; wiping: ``stroke_order:
-  listed | nearest`` and ``between_strokes: lift | slide``);
+  listed | nearest``, ``between_strokes: lift | slide`` and ``finish: in_place | centre``);
 - ``online``: the online run (R30): variant, budget, seeds, checkpoint cadence;
 - ``evaluation``: episodes and first seed of ``forcerft evaluate`` (R29).
 
@@ -135,6 +135,9 @@ class ExpertSection:
     # Wiping: from a clean stroke to the next, up and down again (lift) or pressed across
     # the board (slide); tasks/wiping.py, BETWEEN_STROKES.
     between_strokes: str = "lift"
+    # Wiping: where it lifts off the clean board, at the end of its last pass (in_place) or
+    # after sliding pressed to the ink region's centre (centre); tasks/wiping.py, FINISHES.
+    finish: str = "in_place"
 
 
 @dataclass
@@ -322,6 +325,7 @@ def scenario_task(scenario):
     if hasattr(task, "stroke_order"):
         task.stroke_order = scenario.expert.stroke_order
         task.between_strokes = scenario.expert.between_strokes
+        task.finish = scenario.expert.finish
     if hasattr(task, "ink_region"):
         task.ink_region = tuple(scenario.scene.ink_region)
     return task
@@ -360,7 +364,7 @@ def validate(s: Scenario) -> None:
     """The checks beyond types: choices, ranges and what goes together."""
     from forcerft_drake.tasks import TASKS
     from forcerft_drake.tasks.insertion import LIFT, MISS_RADII, RECOVER_HEIGHTS, TURN_AT
-    from forcerft_drake.tasks.wiping import BETWEEN_STROKES, STROKE_ORDERS
+    from forcerft_drake.tasks.wiping import BETWEEN_STROKES, FINISHES, STROKE_ORDERS
 
     if not s.task:
         raise ForceRFTError("task: required (one of " + ", ".join(sorted(TASKS)) + ")")
@@ -394,6 +398,10 @@ def validate(s: Scenario) -> None:
     _one_of("expert.between_strokes", s.expert.between_strokes, BETWEEN_STROKES)
     if s.expert.between_strokes != "lift" and s.task != "wiping":
         raise ForceRFTError("expert.between_strokes: only the wiping expert wipes strokes "
+                            f"(task {s.task})")
+    _one_of("expert.finish", s.expert.finish, FINISHES)
+    if s.expert.finish != "in_place" and s.task != "wiping":
+        raise ForceRFTError("expert.finish: only the wiping expert wipes strokes "
                             f"(task {s.task})")
     _validate_ink_region(s)
     if not 0.0 <= s.expert.skip_turn <= 1.0:

@@ -449,3 +449,50 @@ def test_the_wiping_expert_can_slide_pressed_to_the_next_stroke():
     assert memory["phase"] == "next" and memory["z"] < NOMINAL_BOARD_HEIGHT + 0.05
     with pytest.raises(ValueError, match="slide with force only"):
         type(expert)(init, use_force=False, between_strokes="slide")
+
+
+def test_the_wiping_expert_can_finish_at_the_ink_regions_centre():
+    """R28 wiping, ``expert.finish: centre`` (tasks/wiping.py, FINISHES): with every stroke
+    clean the expert keeps pressing, slides to the ink region's centre (the board's) and
+    lifts off there; while any ink is left it does not, and the default lifts where its
+    last pass ended."""
+    from forcerft_drake.tasks.wiping_passes import stroke_span
+
+    task = make_task("wiping")
+    init = next(i for i in map(task.sample_initial_state, range(50))
+                if len(i.params["strokes"]) == 2)
+    strokes, board = init.params["strokes"], init.params["board"]
+    cells = sum(len(x) for x in strokes)
+    width = np.array([init.gripper_width])
+    task.stroke_order, task.between_strokes, task.finish = "nearest", "slide", "centre"
+    expert = task.make_controller("expert", init)
+    a, b = stroke_span(strokes[1])
+    s = at_b = np.r_[expert.tcp_for([*b, board[2] + 0.001]), width]
+    pressed = np.array([0, 0, 12.0, 0, 0, 0])
+    last_pass = {"phase": "wipe", "stroke": 1, "reverse": False, "visited": [0], "leg": 1,
+                 "passes": 0, "z": board[2] - 0.007, "xy": list(b)}
+    memory, target, _ = drive(expert, s, pressed, 0.05, {"ink": np.zeros(cells)},
+                              memory=last_pass)
+    assert memory["phase"] == "finish"
+    # Follow the felt along its commands: pressed all the way, then up from the centre.
+    for _ in range(200):
+        felt = expert.felt_from_tcp(target)
+        if memory["phase"] != "finish":
+            break
+        assert felt[2] < board[2]
+        s = np.r_[expert.tcp_for([*felt[:2], board[2] + 0.001]), width]
+        memory, target, _ = drive(task.make_controller("expert", init), s, pressed, 0.05,
+                                  {"ink": np.zeros(cells)}, memory=memory)
+    assert memory["phase"] == "next"
+    np.testing.assert_allclose(expert.felt_from_tcp(s)[:2], board[:2], atol=0.01)
+    # With ink left (a stroke that 12 passes did not clean) it lifts where it is.
+    ink = np.ones(cells)
+    memory, _, _ = drive(task.make_controller("expert", init), at_b, pressed, 0.05,
+                         {"ink": ink}, memory={**last_pass, "passes": 11, "visited": [0]})
+    assert memory["phase"] == "next"
+    task.finish = "in_place"
+    memory, _, _ = drive(task.make_controller("expert", init), at_b, pressed, 0.05,
+                         {"ink": np.zeros(cells)}, memory=dict(last_pass, visited=[0]))
+    assert memory["phase"] == "next"
+    with pytest.raises(ValueError, match="centre with force only"):
+        type(expert)(init, use_force=False, finish="centre")

@@ -224,6 +224,7 @@ def test_a_resume_that_does_not_match_is_one_line_and_changes_nothing(
               "fixture_error": None, "turn_at": None, "skip_turn": None}
     wiping.pop("stroke_order")
     wiping.pop("between_strokes", None)  # a file from before that key, too
+    wiping.pop("finish", None)  # and this one
     refused(wiping, ["--task", "wiping", "--set", "expert.stroke_order=nearest"],
             "expert.stroke_order listed, not nearest")
     # And the region its ink is written in; a file from before the key had the default.
@@ -233,6 +234,9 @@ def test_a_resume_that_does_not_match_is_one_line_and_changes_nothing(
     # And how it goes between strokes; a file from before the key lifted.
     refused(wiping, ["--task", "wiping", "--set", "expert.between_strokes=slide"],
             "expert.between_strokes lift, not slide")
+    # And where it lifts off at the end; a file from before that key lifted in place.
+    refused(wiping, ["--task", "wiping", "--set", "expert.finish=centre"],
+            "expert.finish in_place, not centre")
     (out / "forcerft_demos.json").write_text(json.dumps(progress))
     before = _snapshot(out)
 

@@ -40,6 +40,14 @@ STROKE_ORDERS = ("listed", "nearest")
 # lift anywhere in contact (docs/prior.md, session 33); sliding, the demonstrations lift
 # once, when the board is clean.
 BETWEEN_STROKES = ("lift", "slide")
+# Where the expert lifts off once every stroke is clean (scenario key expert.finish):
+# "in_place", at the end of its last pass, or "centre", after sliding pressed to the ink
+# region's centre.
+# The end of the last pass is wherever the last ink happened to be, so a prior that cleans the
+# board itself is rarely where its demonstrations lifted; a prior decoded deterministically
+# averages where the ink could be next to the region's middle and dithers there, pressing
+# (docs/prior.md, session 35). Finishing at the centre puts the lift where that path ends.
+FINISHES = ("in_place", "centre")
 # The board region (x, y extents in m, centred on the board) in which the strokes are
 # written (scenario key scene.ink_region). The default spreads two or three strokes over
 # 20 x 30 cm of the 40 x 50 cm board, anywhere; the paper's board carries one written text
@@ -55,6 +63,7 @@ class Wiping(Task):
     held_object = "eraser"
     stroke_order = "listed"  # the expert's (STROKE_ORDERS; scenario.scenario_task sets it)
     between_strokes = "lift"  # the expert's (BETWEEN_STROKES; likewise)
+    finish = "in_place"  # the expert's (FINISHES; likewise)
     ink_region = INK_REGION  # the scene's (scenario.scenario_task sets it)
 
     def sample_initial_state(self, seed: int) -> InitialState:
@@ -162,7 +171,8 @@ class Wiping(Task):
         expert = kind == "expert"
         return WipingController(init, use_force=expert,
                                 stroke_order=self.stroke_order if expert else "listed",
-                                between_strokes=self.between_strokes if expert else "lift")
+                                between_strokes=self.between_strokes if expert else "lift",
+                                finish=self.finish if expert else "in_place")
 
     def connect_controller(self, builder, station, controller) -> None:
         if isinstance(controller, WipingController):
@@ -189,11 +199,11 @@ class WipingController(ScriptedController):
     """Wipes stroke by stroke. The expert finds the board by touch, regulates the press force
     from the wrist wrench and repeats passes until its (privileged) view of the ink says the
     stroke is clean; the nominal controller presses to the nominal board height and makes a
-    fixed two passes per stroke. ``between_strokes``: BETWEEN_STROKES ("slide" needs the
-    force regulation, so the expert's only)."""
+    fixed two passes per stroke. ``between_strokes``: BETWEEN_STROKES, ``finish``: FINISHES
+    ("slide" and "centre" need the force regulation, so they are the expert's only)."""
 
     def __init__(self, init: InitialState, use_force: bool, stroke_order: str = "listed",
-                 between_strokes: str = "lift"):
+                 between_strokes: str = "lift", finish: str = "in_place"):
         super().__init__(init)
         if stroke_order not in STROKE_ORDERS:
             raise ValueError(f"stroke_order {stroke_order!r} is not one of "
@@ -202,9 +212,14 @@ class WipingController(ScriptedController):
                                                       and not use_force):
             raise ValueError(f"between_strokes {between_strokes!r}: one of "
                              f"{', '.join(BETWEEN_STROKES)}, and slide with force only")
+        if finish not in FINISHES or (finish == "centre" and not use_force):
+            raise ValueError(f"finish {finish!r}: one of {', '.join(FINISHES)}, and centre "
+                             "with force only")
         self.use_force = use_force
         self.stroke_order = stroke_order
         self.between_strokes = between_strokes
+        self.finish = finish
+        self.centre = np.asarray(init.params["board"][:2], float)  # the ink region's
         self._ink = self.DeclareVectorInputPort(
             "ink", sum(len(s) for s in init.params["strokes"]))
         self.grasp = EraserGrasp(init.params["grasp"])
@@ -278,7 +293,7 @@ class WipingController(ScriptedController):
                 if memory["z"] <= NOMINAL_BOARD_HEIGHT - 0.012 + 1e-9:
                     memory["phase"] = "wipe"
             return self.tcp_for([*a, memory["z"]]), 0.0
-        if phase in ("wipe", "traverse"):
+        if phase in ("wipe", "traverse", "finish"):
             if self.use_force:  # integral force regulation on the press depth
                 memory["z"] += 2.0e-4 * float(np.clip(w[2] - self.target_force, -10, 10))
         if phase == "traverse":  # pressed, to the next stroke's start
@@ -286,6 +301,13 @@ class WipingController(ScriptedController):
             memory["xy"] = list(xy)
             if arrived:
                 memory.update(phase="wipe", passes=0, leg=1)
+            return self.tcp_for([*xy, memory["z"]]), 0.0
+        if phase == "finish":  # pressed, to the ink region's centre, then lift
+            xy, arrived = slide_toward(memory["xy"], self.centre, felt[:2])
+            memory["xy"] = list(xy)
+            if arrived:
+                memory.pop("xy")
+                memory.update(phase="next", z=float(felt[2]) + 0.02)
             return self.tcp_for([*xy, memory["z"]]), 0.0
         if phase == "wipe":
             goal = b if memory["leg"] == 1 else a
@@ -304,6 +326,8 @@ class WipingController(ScriptedController):
                     if following is not None:
                         memory.update(phase="traverse", stroke=following[0],
                                       reverse=following[1])
+                    elif self.finish == "centre" and not np.any(ink > 0):
+                        memory["phase"] = "finish"
                     else:
                         memory.pop("xy")
                         memory.update(phase="next", z=float(felt[2]) + 0.02)
