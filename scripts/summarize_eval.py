@@ -11,6 +11,9 @@ insertion a second table counts the successes by how far the start's tool yaw is
 opening's (mod 90 deg): a square plug enters only within a few degrees of it, so this shows
 whether a prior turns the tool or succeeds only from starts that are already aligned; with
 results that carry it (``plug_yaw_error_deg``), also the failures' median final yaw error.
+For wiping a second table counts the ink cells removed, the boards left clean and the trials
+that ended with the eraser lifted off the board (R28's success needs all three: no ink,
+lifted, still), which tells a prior that never reaches the ink from one that never lifts.
 """
 
 import collections
@@ -78,6 +81,17 @@ def yaw_row(path: Path, label: str) -> str:
     return f"| {label} | {' | '.join(cells)} | {median} |"
 
 
+def wiping_row(path: Path, label: str) -> str:
+    from forcerft_drake.tasks.wiping import LIFTED_CLEARANCE
+
+    states = [r["final_task_state"] for r in json.loads(path.read_text())["results"]]
+    total = sum(s["cells_total"] for s in states)
+    removed = total - sum(s["cells_remaining"] for s in states)
+    clean = sum(s["cells_remaining"] == 0 for s in states)
+    lifted = sum(s["felt_clearance"] > LIFTED_CLEARANCE for s in states)
+    return f"| {label} | {removed}/{total} | {clean}/{len(states)} | {lifted}/{len(states)} |"
+
+
 def result_files(arguments: list[str]):
     for argument in arguments:
         path = Path(argument)
@@ -107,6 +121,12 @@ def main() -> None:
         print("|---|" + "---|" * (len(edges) - 1) + "---|")
         for path, label in plug:
             print(yaw_row(path, label))
+    wiping = [(p, label) for p, label in files if json.loads(p.read_text()).get("task") == "wiping"]
+    if wiping:
+        print("\n| wiping result | ink cells removed | boards clean | ended lifted |")
+        print("|---|---|---|---|")
+        for path, label in wiping:
+            print(wiping_row(path, label))
 
 
 if __name__ == "__main__":
