@@ -224,6 +224,7 @@ class DemoCollection:
     ink_region: list[float] | None = None
     between_strokes: str | None = None  # expert.between_strokes: the wiping expert's
     finish: str | None = None  # expert.finish: the wiping expert's, likewise
+    wipe: str | None = None  # expert.wipe, likewise
     already_complete: bool = False  # a --resume that found nothing to do (not recorded)
 
     @property
@@ -307,6 +308,7 @@ def collect_demos(scenario, episodes: int | None, out: Path, first_seed: int | N
         stroke_order=getattr(task, "stroke_order", None) if who == EXPERT else None,
         between_strokes=getattr(task, "between_strokes", None) if who == EXPERT else None,
         finish=getattr(task, "finish", None) if who == EXPERT else None,
+        wipe=getattr(task, "wipe", None) if who == EXPERT else None,
         recover_height=getattr(task, "recover_height", None) if who == EXPERT else None,
         miss=getattr(task, "miss", None) if who == EXPERT else None,
         miss_radius=getattr(task, "miss_radius", None) if who == EXPERT else None,
@@ -376,7 +378,9 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
             # Before the key existed, the wiping expert lifted between strokes.
             between_strokes=saved.get("between_strokes", wanted.between_strokes and "lift"),
             # Before the key existed, the wiping expert lifted where its last pass ended.
-            finish=saved.get("finish", wanted.finish and "in_place"))
+            finish=saved.get("finish", wanted.finish and "in_place"),
+            # Before the key existed, the wiping expert wiped stroke by stroke.
+            wipe=saved.get("wipe", wanted.wipe and "strokes"))
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise ForceRFTError(f"{path}: not a collect-demos progress file ({error})") from None
     if episodes is not None:
@@ -390,7 +394,7 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
                             ("expert.skip_turn", "skip_turn"),
                             ("expert.stroke_order", "stroke_order"),
                             ("expert.between_strokes", "between_strokes"),
-                            ("expert.finish", "finish"),
+                            ("expert.finish", "finish"), ("expert.wipe", "wipe"),
                             ("expert.recover_height", "recover_height"),
                             ("expert.miss", "miss"), ("expert.miss_radius", "miss_radius"),
                             ("scene.ink_region", "ink_region")):

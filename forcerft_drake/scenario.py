@@ -23,7 +23,8 @@ default. Sections:
   turn and recovers from the socket top; plug insertion and ring-on-peg: ``miss``, the
   probability that it misses the fixture's axis by up to ``miss_radius`` and recovers from
   the fixture's top, and ``recover_height``, where it recovers; wiping: ``stroke_order:
-  listed | nearest``, ``between_strokes: lift | slide`` and ``finish: in_place | centre``);
+  listed | nearest``, ``between_strokes: lift | slide`` and ``finish: in_place | centre``, for
+  ``wipe: strokes``, or ``wipe: sweeps``);
 - ``online``: the online run (R30): variant, budget, seeds, checkpoint cadence;
 - ``evaluation``: episodes and first seed of ``forcerft evaluate`` (R29).
 
@@ -138,6 +139,9 @@ class ExpertSection:
     # Wiping: where it lifts off the clean board, at the end of its last pass (in_place) or
     # after sliding pressed to the ink region's centre (centre); tasks/wiping.py, FINISHES.
     finish: str = "in_place"
+    # Wiping: stroke by stroke, with the three keys above (strokes), or in overlapping lines
+    # over the whole ink region (sweeps); tasks/wiping.py, WIPES.
+    wipe: str = "strokes"
 
 
 @dataclass
@@ -326,6 +330,7 @@ def scenario_task(scenario):
         task.stroke_order = scenario.expert.stroke_order
         task.between_strokes = scenario.expert.between_strokes
         task.finish = scenario.expert.finish
+        task.wipe = scenario.expert.wipe
     if hasattr(task, "ink_region"):
         task.ink_region = tuple(scenario.scene.ink_region)
     return task
@@ -364,7 +369,7 @@ def validate(s: Scenario) -> None:
     """The checks beyond types: choices, ranges and what goes together."""
     from forcerft_drake.tasks import TASKS
     from forcerft_drake.tasks.insertion import LIFT, MISS_RADII, RECOVER_HEIGHTS, TURN_AT
-    from forcerft_drake.tasks.wiping import BETWEEN_STROKES, FINISHES, STROKE_ORDERS
+    from forcerft_drake.tasks.wiping import BETWEEN_STROKES, FINISHES, STROKE_ORDERS, WIPES
 
     if not s.task:
         raise ForceRFTError("task: required (one of " + ", ".join(sorted(TASKS)) + ")")
@@ -403,6 +408,13 @@ def validate(s: Scenario) -> None:
     if s.expert.finish != "in_place" and s.task != "wiping":
         raise ForceRFTError("expert.finish: only the wiping expert wipes strokes "
                             f"(task {s.task})")
+    _one_of("expert.wipe", s.expert.wipe, WIPES)
+    if s.expert.wipe != "strokes" and s.task != "wiping":
+        raise ForceRFTError(f"expert.wipe: only the wiping expert wipes (task {s.task})")
+    if s.expert.wipe == "sweeps" and (s.expert.stroke_order, s.expert.between_strokes,
+                                      s.expert.finish) != ("listed", "lift", "in_place"):
+        raise ForceRFTError("expert.wipe: sweeps takes no stroke_order, between_strokes or "
+                            "finish (they are for wipe: strokes)")
     _validate_ink_region(s)
     if not 0.0 <= s.expert.skip_turn <= 1.0:
         raise ForceRFTError(f"expert.skip_turn: must be in [0, 1], got {s.expert.skip_turn}")

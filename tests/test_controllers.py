@@ -496,3 +496,57 @@ def test_the_wiping_expert_can_finish_at_the_ink_regions_centre():
     assert memory["phase"] == "next"
     with pytest.raises(ValueError, match="centre with force only"):
         type(expert)(init, use_force=False, finish="centre")
+
+
+def test_the_sweeping_wiping_expert_covers_the_whole_ink_region():
+    """R28 wiping, ``expert.wipe: sweeps`` (tasks/wiping_sweeps.py): the lines of a cycle
+    put every point of the ink region under the felt's short side (40 mm) and run past
+    its ends by the felt's half length, so any text written there is wiped; the route starts
+    at the line and end nearer the eraser and alternates direction."""
+    from forcerft_drake.tasks.whiteboard import FELT_HALF
+    from forcerft_drake.tasks.wiping_sweeps import OVERRUN, sweep_lines
+
+    centre, half = np.array([0.5, -0.01]), np.array([0.04, 0.06])
+    lines = sweep_lines(centre, half)
+    ys = np.array([a[1] for a, _ in lines])
+    assert len(lines) == 4 and np.all(np.diff(ys) <= 2 * FELT_HALF[1])
+    assert ys[0] - FELT_HALF[1] <= centre[1] - half[1] and ys[-1] + FELT_HALF[1] >= \
+        centre[1] + half[1]
+    for a, b in lines:
+        assert a[0] == pytest.approx(centre[0] - half[0] - OVERRUN)
+        assert b[0] == pytest.approx(centre[0] + half[0] + OVERRUN)
+    task = make_task("wiping")
+    task.ink_region, task.wipe = (0.08, 0.12), "sweeps"
+    init = task.sample_initial_state(3)
+    expert = task.make_controller("expert", init)
+    start = np.array(init.params["board"][:2]) + [0.05, 0.09]  # beyond the +x, +y corner
+    route = np.array(expert._route(start))
+    assert route[0][1] == pytest.approx(route.max(axis=0)[1])  # the +y line first
+    assert route[0][0] == pytest.approx(route.max(axis=0)[0])  # from its +x end
+    assert np.all(np.sign(np.diff(route[::2, 0])) != 0)
+    assert [np.sign(route[k + 1, 0] - route[k, 0]) for k in (0, 2)] == [-1, 1]
+
+
+def test_the_sweeping_wiping_expert_sweeps_again_while_ink_is_left_then_lifts():
+    """R28 wiping, ``expert.wipe: sweeps``: at the end of a cycle, ink left (privileged)
+    makes it sweep the lines again in reverse, pressed; a clean board makes it lift off
+    where it is, which R28's success needs."""
+    task = make_task("wiping")
+    task.ink_region, task.wipe = (0.08, 0.12), "sweeps"
+    init = task.sample_initial_state(3)
+    cells = sum(len(x) for x in init.params["strokes"])
+    expert = task.make_controller("expert", init)
+    route = [list(p) for p in expert._route(np.array(init.params["board"][:2]))]
+    board_z = init.params["board"][2]
+    s = np.r_[expert.tcp_for([*route[-1], board_z + 0.001]), [init.gripper_width]]
+    pressed = np.array([0, 0, 12.0, 0, 0, 0])
+    last_leg = {"phase": "sweep", "route": route, "leg": len(route) - 1, "cycles": 0,
+                "z": board_z - 0.007, "xy": route[-1]}
+    memory, target, _ = drive(task.make_controller("expert", init), s, pressed, 0.05,
+                              {"ink": np.r_[1.0, np.zeros(cells - 1)]}, memory=last_leg)
+    assert memory["phase"] == "sweep" and memory["cycles"] == 1 and memory["leg"] == 1
+    assert memory["route"] == route[::-1]
+    assert expert.felt_from_tcp(target)[2] < board_z  # still pressed
+    memory, target, _ = drive(task.make_controller("expert", init), s, pressed, 0.05,
+                              {"ink": np.zeros(cells)}, memory=last_leg)
+    assert memory["phase"] == "lift" and expert.felt_from_tcp(target)[2] > board_z

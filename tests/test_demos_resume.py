@@ -225,6 +225,7 @@ def test_a_resume_that_does_not_match_is_one_line_and_changes_nothing(
     wiping.pop("stroke_order")
     wiping.pop("between_strokes", None)  # a file from before that key, too
     wiping.pop("finish", None)  # and this one
+    wiping.pop("wipe", None)
     refused(wiping, ["--task", "wiping", "--set", "expert.stroke_order=nearest"],
             "expert.stroke_order listed, not nearest")
     # And the region its ink is written in; a file from before the key had the default.
@@ -237,6 +238,9 @@ def test_a_resume_that_does_not_match_is_one_line_and_changes_nothing(
     # And where it lifts off at the end; a file from before that key lifted in place.
     refused(wiping, ["--task", "wiping", "--set", "expert.finish=centre"],
             "expert.finish in_place, not centre")
+    # And how it covers the ink; a file from before that key wiped stroke by stroke.
+    refused(wiping, ["--task", "wiping", "--set", "expert.wipe=sweeps"],
+            "expert.wipe strokes, not sweeps")
     (out / "forcerft_demos.json").write_text(json.dumps(progress))
     before = _snapshot(out)
 

@@ -21,6 +21,7 @@ from forcerft_drake.tasks.whiteboard import CELL, WhiteboardMarks, remove_wiped_
 from forcerft_drake.tasks.wiping_detector import WipingDetector
 from forcerft_drake.tasks.wiping_operator import WipingOperator
 from forcerft_drake.tasks.wiping_passes import slide_toward, stroke_span
+from forcerft_drake.tasks.wiping_sweeps import SweepingController
 
 GRASP_DEPTH = 0.015  # m the eraser top stands above the TCP
 NOMINAL_BOARD_HEIGHT = 0.0125  # m, centre of the board-height distribution
@@ -48,6 +49,11 @@ BETWEEN_STROKES = ("lift", "slide")
 # averages where the ink could be next to the region's middle and dithers there, pressing
 # (docs/prior.md, session 35). Finishing at the centre puts the lift where that path ends.
 FINISHES = ("in_place", "centre")
+# How the expert covers the ink (scenario key expert.wipe): "strokes", stroke by stroke where
+# its privileged view says ink is left (WipingController, with the three keys above), or
+# "sweeps", in overlapping pressed lines over the whole ink region, whatever is written there
+# (tasks/wiping_sweeps.py: its path is a function of the board's pose and its start).
+WIPES = ("strokes", "sweeps")
 # The board region (x, y extents in m, centred on the board) in which the strokes are
 # written (scenario key scene.ink_region). The default spreads two or three strokes over
 # 20 x 30 cm of the 40 x 50 cm board, anywhere; the paper's board carries one written text
@@ -64,6 +70,7 @@ class Wiping(Task):
     stroke_order = "listed"  # the expert's (STROKE_ORDERS; scenario.scenario_task sets it)
     between_strokes = "lift"  # the expert's (BETWEEN_STROKES; likewise)
     finish = "in_place"  # the expert's (FINISHES; likewise)
+    wipe = "strokes"  # the expert's (WIPES; likewise)
     ink_region = INK_REGION  # the scene's (scenario.scenario_task sets it)
 
     def sample_initial_state(self, seed: int) -> InitialState:
@@ -169,13 +176,16 @@ class Wiping(Task):
         if kind == "idle":
             return IdleController(init)
         expert = kind == "expert"
+        if expert and self.wipe == "sweeps":
+            return SweepingController(init, EraserGrasp(init.params["grasp"]), self.ink_region,
+                                      NOMINAL_BOARD_HEIGHT + 0.05)
         return WipingController(init, use_force=expert,
                                 stroke_order=self.stroke_order if expert else "listed",
                                 between_strokes=self.between_strokes if expert else "lift",
                                 finish=self.finish if expert else "in_place")
 
     def connect_controller(self, builder, station, controller) -> None:
-        if isinstance(controller, WipingController):
+        if isinstance(controller, (WipingController, SweepingController)):
             builder.Connect(station.GetOutputPort("ink"), controller.GetInputPort("ink"))
 
 
