@@ -396,21 +396,13 @@ def validate(s: Scenario) -> None:
     if not low <= s.expert.miss_radius <= high:
         raise ForceRFTError(f"expert.miss_radius: must be in [{low:g}, {high:g}] m, got "
                             f"{s.expert.miss_radius:g}")
-    _one_of("expert.stroke_order", s.expert.stroke_order, STROKE_ORDERS)
-    if s.expert.stroke_order != "listed" and s.task != "wiping":
-        raise ForceRFTError("expert.stroke_order: only the wiping expert wipes strokes "
-                            f"(task {s.task})")
-    _one_of("expert.between_strokes", s.expert.between_strokes, BETWEEN_STROKES)
-    if s.expert.between_strokes != "lift" and s.task != "wiping":
-        raise ForceRFTError("expert.between_strokes: only the wiping expert wipes strokes "
-                            f"(task {s.task})")
-    _one_of("expert.finish", s.expert.finish, FINISHES)
-    if s.expert.finish != "in_place" and s.task != "wiping":
-        raise ForceRFTError("expert.finish: only the wiping expert wipes strokes "
-                            f"(task {s.task})")
-    _one_of("expert.wipe", s.expert.wipe, WIPES)
-    if s.expert.wipe != "strokes" and s.task != "wiping":
-        raise ForceRFTError(f"expert.wipe: only the wiping expert wipes (task {s.task})")
+    # The wiping expert's keys: a choice each, and only the wiping task may leave the default.
+    for key, choices in (("stroke_order", STROKE_ORDERS), ("between_strokes", BETWEEN_STROKES),
+                         ("finish", FINISHES), ("wipe", WIPES)):
+        value = getattr(s.expert, key)
+        _one_of(f"expert.{key}", value, choices)
+        if value != choices[0] and s.task != "wiping":
+            raise ForceRFTError(f"expert.{key}: only the wiping expert wipes (task {s.task})")
     if s.expert.wipe == "sweeps" and (s.expert.stroke_order, s.expert.between_strokes,
                                       s.expert.finish) != ("listed", "lift", "in_place"):
         raise ForceRFTError("expert.wipe: sweeps takes no stroke_order, between_strokes or "
