@@ -43,11 +43,10 @@ STROKE_ORDERS = ("listed", "nearest")
 BETWEEN_STROKES = ("lift", "slide")
 # Where the expert lifts off once every stroke is clean (scenario key expert.finish):
 # "in_place", at the end of its last pass, or "centre", after sliding pressed to the ink
-# region's centre.
-# The end of the last pass is wherever the last ink happened to be, so a prior that cleans the
-# board itself is rarely where its demonstrations lifted; a prior decoded deterministically
-# averages where the ink could be next to the region's middle and dithers there, pressing
-# (docs/prior.md, session 35). Finishing at the centre puts the lift where that path ends.
+# region's centre. The end of the last pass is wherever the last ink happened to be, and a
+# prior decoded deterministically averages where the ink could be next to the region's
+# middle and dithers there (docs/prior.md, session 35); finishing at the centre puts the
+# demonstrations' lift where that path ends (measured in session 36).
 FINISHES = ("in_place", "centre")
 # How the expert covers the ink (scenario key expert.wipe): "strokes", stroke by stroke where
 # its privileged view says ink is left (WipingController, with the three keys above), or
