@@ -289,14 +289,15 @@ class RayExecutor:
         try:
             if address == "local":
                 # This Ray ignores the variable and waits 30 s; a local start that timed
-                # out (twice in four CI runs here) is tried once more from scratch.
-                for attempt in (1, 2):
+                # out (twice in four CI runs here: the raylet's registration, or once the
+                # GCS server's port file) is tried again from scratch.
+                for attempt in (1, 2, 3):
                     try:
                         ray.init(num_cpus=cpus, include_dashboard=False, runtime_env=env,
                                  log_to_driver=False)
                         break
                     except Exception as error:  # noqa: BLE001 - Ray raises a bare one
-                        if attempt == 2 or "timed out during startup" not in str(error):
+                        if attempt == 3 or "timed out" not in str(error).lower():
                             raise RuntimeError(str(error)) from None
                         ray.shutdown()
             else:

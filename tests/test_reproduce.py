@@ -10,6 +10,7 @@ import sys
 import pytest
 
 from forcerft_drake import reproduce
+from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.report import fisher_exact, wilson, write_report
 from forcerft_drake.reproduce import ReproduceConfig, Unit, execute, make_executor, plan
 
@@ -553,3 +554,26 @@ def test_an_archive_keeps_what_continues_the_reproduction(tmp_path):
         other = ReproduceConfig(**{**TINY.__dict__, "trials": 4})
         reproduce.start(tmp_path / "x", other)
         reproduce.archive(tmp_path / "x", kept)
+
+
+def test_a_local_ray_start_that_times_out_is_tried_again(monkeypatch):
+    """A loaded 2-core machine sometimes misses Ray's startup deadlines (the raylet's
+    registration, the GCS server's port file): the local start is tried again from scratch,
+    up to three times; any other error, or a third time-out, is one ForceRFTError."""
+    ray = pytest.importorskip("ray")
+    calls = []
+
+    def init(**_kwargs):
+        calls.append(1)
+        if len(calls) < 3:
+            raise Exception("Timed out waiting for file /tmp/ray/session_x/gcs_server_port_y")
+
+    monkeypatch.setattr(ray, "init", init)
+    monkeypatch.setattr(ray, "shutdown", lambda: None)
+    monkeypatch.setattr(ray, "cluster_resources", lambda: {"CPU": 2})
+    executor = reproduce.RayExecutor("local", 2)
+    assert len(calls) == 3 and executor.capacity == 8
+    calls.clear()
+    monkeypatch.setattr(ray, "init", lambda **_k: (_ for _ in ()).throw(Exception("boom")))
+    with pytest.raises(ForceRFTError, match="cannot start or join Ray"):
+        reproduce.RayExecutor("local", 2)
