@@ -225,6 +225,7 @@ class DemoCollection:
     between_strokes: str | None = None  # expert.between_strokes: the wiping expert's
     finish: str | None = None  # expert.finish: the wiping expert's, likewise
     wipe: str | None = None  # expert.wipe, likewise
+    sweep_start: str | None = None  # expert.sweep_start, likewise
     already_complete: bool = False  # a --resume that found nothing to do (not recorded)
 
     @property
@@ -309,6 +310,7 @@ def collect_demos(scenario, episodes: int | None, out: Path, first_seed: int | N
         between_strokes=getattr(task, "between_strokes", None) if who == EXPERT else None,
         finish=getattr(task, "finish", None) if who == EXPERT else None,
         wipe=getattr(task, "wipe", None) if who == EXPERT else None,
+        sweep_start=getattr(task, "sweep_start", None) if who == EXPERT else None,
         recover_height=getattr(task, "recover_height", None) if who == EXPERT else None,
         miss=getattr(task, "miss", None) if who == EXPERT else None,
         miss_radius=getattr(task, "miss_radius", None) if who == EXPERT else None,
@@ -380,7 +382,9 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
             # Before the key existed, the wiping expert lifted where its last pass ended.
             finish=saved.get("finish", wanted.finish and "in_place"),
             # Before the key existed, the wiping expert wiped stroke by stroke.
-            wipe=saved.get("wipe", wanted.wipe and "strokes"))
+            wipe=saved.get("wipe", wanted.wipe and "strokes"),
+            # Before the key existed, the sweeping expert started from the nearer corner.
+            sweep_start=saved.get("sweep_start", wanted.sweep_start and "nearest"))
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise ForceRFTError(f"{path}: not a collect-demos progress file ({error})") from None
     if episodes is not None:
@@ -395,6 +399,7 @@ def _resumable(out: Path, wanted: DemoCollection, episodes: int | None,
                             ("expert.stroke_order", "stroke_order"),
                             ("expert.between_strokes", "between_strokes"),
                             ("expert.finish", "finish"), ("expert.wipe", "wipe"),
+                            ("expert.sweep_start", "sweep_start"),
                             ("expert.recover_height", "recover_height"),
                             ("expert.miss", "miss"), ("expert.miss_radius", "miss_radius"),
                             ("scene.ink_region", "ink_region")):

@@ -24,7 +24,7 @@ default. Sections:
   probability that it misses the fixture's axis by up to ``miss_radius`` and recovers from
   the fixture's top, and ``recover_height``, where it recovers; wiping: ``stroke_order:
   listed | nearest``, ``between_strokes: lift | slide`` and ``finish: in_place | centre``, for
-  ``wipe: strokes``, or ``wipe: sweeps``);
+  ``wipe: strokes``, or ``wipe: sweeps`` with ``sweep_start: nearest | corner``);
 - ``online``: the online run (R30): variant, budget, seeds, checkpoint cadence;
 - ``evaluation``: episodes and first seed of ``forcerft evaluate`` (R29).
 
@@ -142,6 +142,9 @@ class ExpertSection:
     # Wiping: stroke by stroke, with the three keys above (strokes), or in overlapping lines
     # over the whole ink region (sweeps); tasks/wiping.py, WIPES.
     wipe: str = "strokes"
+    # Wiping, with wipe: sweeps: from the line and end nearer the start (nearest) or always
+    # from the region's -x end of its -y line (corner); tasks/wiping.py, SWEEP_STARTS.
+    sweep_start: str = "nearest"
 
 
 @dataclass
@@ -331,6 +334,7 @@ def scenario_task(scenario):
         task.between_strokes = scenario.expert.between_strokes
         task.finish = scenario.expert.finish
         task.wipe = scenario.expert.wipe
+        task.sweep_start = scenario.expert.sweep_start
     if hasattr(task, "ink_region"):
         task.ink_region = tuple(scenario.scene.ink_region)
     return task
@@ -369,7 +373,8 @@ def validate(s: Scenario) -> None:
     """The checks beyond types: choices, ranges and what goes together."""
     from forcerft_drake.tasks import TASKS
     from forcerft_drake.tasks.insertion import LIFT, MISS_RADII, RECOVER_HEIGHTS, TURN_AT
-    from forcerft_drake.tasks.wiping import BETWEEN_STROKES, FINISHES, STROKE_ORDERS, WIPES
+    from forcerft_drake.tasks.wiping import (BETWEEN_STROKES, FINISHES, STROKE_ORDERS,
+                                              SWEEP_STARTS, WIPES)
 
     if not s.task:
         raise ForceRFTError("task: required (one of " + ", ".join(sorted(TASKS)) + ")")
@@ -398,7 +403,8 @@ def validate(s: Scenario) -> None:
                             f"{s.expert.miss_radius:g}")
     # The wiping expert's keys: a choice each, and only the wiping task may leave the default.
     for key, choices in (("stroke_order", STROKE_ORDERS), ("between_strokes", BETWEEN_STROKES),
-                         ("finish", FINISHES), ("wipe", WIPES)):
+                         ("finish", FINISHES), ("wipe", WIPES),
+                         ("sweep_start", SWEEP_STARTS)):
         value = getattr(s.expert, key)
         _one_of(f"expert.{key}", value, choices)
         if value != choices[0] and s.task != "wiping":
@@ -407,6 +413,8 @@ def validate(s: Scenario) -> None:
                                       s.expert.finish) != ("listed", "lift", "in_place"):
         raise ForceRFTError("expert.wipe: sweeps takes no stroke_order, between_strokes or "
                             "finish (they are for wipe: strokes)")
+    if s.expert.sweep_start != SWEEP_STARTS[0] and s.expert.wipe != "sweeps":
+        raise ForceRFTError("expert.sweep_start: only for wipe: sweeps")
     _validate_ink_region(s)
     if not 0.0 <= s.expert.skip_turn <= 1.0:
         raise ForceRFTError(f"expert.skip_turn: must be in [0, 1], got {s.expert.skip_turn}")

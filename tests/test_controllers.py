@@ -525,6 +525,15 @@ def test_the_sweeping_wiping_expert_covers_the_whole_ink_region():
     assert route[0][0] == pytest.approx(route.max(axis=0)[0])  # from its +x end
     assert np.all(np.sign(np.diff(route[::2, 0])) != 0)
     assert [np.sign(route[k + 1, 0] - route[k, 0]) for k in (0, 2)] == [-1, 1]
+    # expert.sweep_start: corner: from the -y line's -x end, wherever the eraser starts.
+    task.sweep_start = "corner"
+    expert = task.make_controller("expert", init)
+    for start in (start, np.array(init.params["board"][:2]) - [0.05, 0.09]):
+        route = np.array(expert._route(start))
+        assert route[0] == pytest.approx(route.min(axis=0))
+        assert route[1, 0] == pytest.approx(route.max(axis=0)[0])
+    with pytest.raises(ValueError, match="nearest or corner"):
+        type(expert)(init, expert.grasp, (0.08, 0.12), 0.1, start="far")
 
 
 def test_the_sweeping_wiping_expert_sweeps_again_while_ink_is_left_then_lifts():

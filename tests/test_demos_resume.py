@@ -226,6 +226,7 @@ def test_a_resume_that_does_not_match_is_one_line_and_changes_nothing(
     wiping.pop("between_strokes", None)  # a file from before that key, too
     wiping.pop("finish", None)  # and this one
     wiping.pop("wipe", None)
+    wiping.pop("sweep_start", None)
     refused(wiping, ["--task", "wiping", "--set", "expert.stroke_order=nearest"],
             "expert.stroke_order listed, not nearest")
     # And the region its ink is written in; a file from before the key had the default.
@@ -241,6 +242,10 @@ def test_a_resume_that_does_not_match_is_one_line_and_changes_nothing(
     # And how it covers the ink; a file from before that key wiped stroke by stroke.
     refused(wiping, ["--task", "wiping", "--set", "expert.wipe=sweeps"],
             "expert.wipe strokes, not sweeps")
+    # And where the sweeps start; a file from before that key started at the nearer corner.
+    refused({**wiping, "wipe": "sweeps"}, ["--task", "wiping", "--set", "expert.wipe=sweeps",
+                                           "--set", "expert.sweep_start=corner"],
+            "expert.sweep_start nearest, not corner")
     (out / "forcerft_demos.json").write_text(json.dumps(progress))
     before = _snapshot(out)
 

@@ -40,13 +40,16 @@ class SweepingController(ScriptedController):
     """Finds the board by touch, then sweeps the region's lines pressed at ``target_force``
     (integral regulation on the press depth from the wrist force), going from the end of a
     line to the start of the next without lifting, boustrophedon. The first line is the one
-    nearer its start, from the nearer end. After a cycle it reads the (privileged) ink: any
+    nearer its start, from the nearer end (``start="nearest"``), or the -y line from its -x
+    end (``start="corner"``; wiping.SWEEP_STARTS). After a cycle it reads the (privileged) ink: any
     left, it sweeps the lines again in reverse order, at most MAX_CYCLES; none, it lifts to
     ``hover`` where it is and holds still. ``grasp`` maps felt positions to TCP poses
     (wiping.EraserGrasp)."""
 
     def __init__(self, init: InitialState, grasp, region, hover: float,
-                 target_force: float = 12.0):
+                 target_force: float = 12.0, start: str = "nearest"):
+        if start not in ("nearest", "corner"):
+            raise ValueError(f"start {start!r}: nearest or corner")
         super().__init__(init)
         self._ink = self.DeclareVectorInputPort(
             "ink", sum(len(s) for s in init.params["strokes"]))
@@ -55,6 +58,7 @@ class SweepingController(ScriptedController):
         self.hover = hover
         self.target_force = target_force
         self.yaw = init.tcp_pose[5]
+        self.start = start
 
     def tcp_for(self, felt_xyz) -> np.ndarray:
         return self.grasp.tcp_for(felt_xyz, self.yaw)
@@ -64,8 +68,10 @@ class SweepingController(ScriptedController):
 
     def _route(self, felt_xy) -> list[np.ndarray]:
         """The waypoints of one cycle, boustrophedon, from the line and end nearer
-        ``felt_xy``."""
+        ``felt_xy``, or from the first line's start (corner)."""
         lines = self.lines
+        if self.start == "corner":
+            felt_xy = lines[0][0]
         if abs(felt_xy[1] - lines[-1][0][1]) < abs(felt_xy[1] - lines[0][0][1]):
             lines = lines[::-1]
         forward = abs(felt_xy[0] - lines[0][0][0]) <= abs(felt_xy[0] - lines[0][1][0])
