@@ -310,13 +310,16 @@ def cmd_train_prior(args) -> int:
                        freeze_vision_encoder=args.freeze_vision, gate_lr=args.gate_lr,
                        recovery_weight=args.recovery_weight,
                        recovery_seconds=args.recovery_seconds,
-                       final_weight=args.final_weight, final_seconds=args.final_seconds)
+                       final_weight=args.final_weight, final_seconds=args.final_seconds,
+                       approach_weight=args.approach_weight)
     if args.steps < 1:
         raise ForceRFTError("--steps must be at least 1")
     if args.recovery_weight <= 0 or args.recovery_seconds <= 0:
         raise ForceRFTError("--recovery-weight and --recovery-seconds must be > 0")
     if args.final_weight <= 0 or args.final_seconds <= 0:
         raise ForceRFTError("--final-weight and --final-seconds must be > 0")
+    if args.approach_weight <= 0:
+        raise ForceRFTError("--approach-weight must be > 0")
     summary = train_prior(Path(args.dataset), Path(args.out), config, resume=args.resume,
                           progress=not args.quiet,
                           log=lambda message: print(message, file=sys.stderr))
@@ -693,6 +696,10 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--final-seconds", type=float, default=1.0, metavar="T",
                        help="how long before the last contact a chunk start counts as "
                        "finishing (default 1)")
+    train.add_argument("--approach-weight", type=float, default=1.0, metavar="K",
+                       help="draw the chunks that start at or before their demonstration's "
+                       "first contact (f_z > 2 N: the approach to where it touches) K times "
+                       "as often (default 1: R7's uniform draw)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(func=cmd_train_prior)
 

@@ -373,8 +373,13 @@ def validate(s: Scenario) -> None:
     """The checks beyond types: choices, ranges and what goes together."""
     from forcerft_drake.tasks import TASKS
     from forcerft_drake.tasks.insertion import LIFT, MISS_RADII, RECOVER_HEIGHTS, TURN_AT
-    from forcerft_drake.tasks.wiping import (BETWEEN_STROKES, FINISHES, STROKE_ORDERS,
-                                              SWEEP_STARTS, WIPES)
+    from forcerft_drake.tasks.wiping import (
+        BETWEEN_STROKES,
+        FINISHES,
+        STROKE_ORDERS,
+        SWEEP_STARTS,
+        WIPES,
+    )
 
     if not s.task:
         raise ForceRFTError("task: required (one of " + ", ".join(sorted(TASKS)) + ")")

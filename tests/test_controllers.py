@@ -528,8 +528,8 @@ def test_the_sweeping_wiping_expert_covers_the_whole_ink_region():
     # expert.sweep_start: corner: from the -y line's -x end, wherever the eraser starts.
     task.sweep_start = "corner"
     expert = task.make_controller("expert", init)
-    for start in (start, np.array(init.params["board"][:2]) - [0.05, 0.09]):
-        route = np.array(expert._route(start))
+    for felt_xy in (start, np.array(init.params["board"][:2]) - [0.05, 0.09]):
+        route = np.array(expert._route(felt_xy))
         assert route[0] == pytest.approx(route.min(axis=0))
         assert route[1, 0] == pytest.approx(route.max(axis=0)[0])
     with pytest.raises(ValueError, match="nearest or corner"):

@@ -31,7 +31,7 @@ def _weights(path):
     return load_file(str(path / "model.safetensors"))
 
 
-def test_the_finish_is_the_chunk_starts_before_the_last_contact():
+def test_the_finish_and_the_approach_are_chunk_starts_around_the_contacts():
     """train-prior --final-weight (a deviation from R7's uniform draw, docs/prior.md
     "Session 35"): the starts within T s before each episode's last frame pressing with
     f_z > 2 N, not the lift after it (chunks padded with the hover target), nor a press
@@ -52,6 +52,12 @@ def test_the_finish_is_the_chunk_starts_before_the_last_contact():
     assert finishing == {5, 7, 13, 14, 15}  # 6 is no start; 8-11 come after the press
     p = sft.start_weights(chunks, SFTConfig(final_weight=5.0, final_seconds=0.25))
     assert p[chunks.finishing(0.25)] == pytest.approx(5 * p[~chunks.finishing(0.25)].max())
+    # train-prior --approach-weight (docs/prior.md "Session 37"): the starts up to the
+    # first press, that frame included; none in the episode that never touches.
+    assert set(chunks.starts[chunks.approaching()].tolist()) == {0, 1}
+    p = sft.start_weights(chunks, SFTConfig(approach_weight=3.0))
+    assert p[chunks.approaching()] == pytest.approx(3 * p[~chunks.approaching()].max())
+    assert sft.start_weights(chunks, SFTConfig()) is None  # R7's uniform draw
 
 
 def test_r7_interrupted_training_resumes_to_the_same_weights(plug_demos, tmp_path,
@@ -119,6 +125,6 @@ def test_train_prior_flags_default_to_the_sft_config():
     args = build_parser().parse_args(["train-prior", "--dataset", "D", "--out", "O"])
     c = SFTConfig()
     for flag in ("steps", "seed", "recovery_weight", "recovery_seconds", "final_weight",
-                 "final_seconds", "gate_lr", "init_from"):
+                 "final_seconds", "approach_weight", "gate_lr", "init_from"):
         assert getattr(args, flag) == getattr(c, flag), flag
     assert args.freeze_vision == c.freeze_vision_encoder

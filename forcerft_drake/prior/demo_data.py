@@ -140,7 +140,7 @@ def open_demos(path: str | Path):
 
 
 # N of pressing on the fixture (the wrist wrench's f_z) that counts as contact for
-# DemoChunks.finishing, as the diagnostics of docs/prior.md count it.
+# DemoChunks.finishing and DemoChunks.approaching, as the diagnostics of docs/prior.md count it.
 FINISH_CONTACT_FORCE = 2.0
 
 DEMO_SUMMARY_FILE = "forcerft_demos.json"  # = demos.DEMO_SUMMARY (a test keeps them equal)
@@ -221,6 +221,19 @@ class DemoChunks:
             last[rows] = touching[-1] if len(touching) else end
         until = self.timestamps[last[self.starts]] - self.timestamps[self.starts]
         return (until >= -1e-9) & (until <= seconds + 1e-9)
+
+    def approaching(self) -> np.ndarray:
+        """Of ``starts``, those at or before their episode's first frame in contact (f_z >
+        FINISH_CONTACT_FORCE): the approach, a second or two of each demonstration, where
+        the demonstrator goes from its start to where it touches (wiping's start corner;
+        docs/prior.md, "Session 37"). None in an episode that never touches."""
+        first = np.full(self.size, -1, dtype=int)
+        for end in np.unique(self.episode_end):
+            rows = np.flatnonzero(self.episode_end == end)
+            touching = rows[self.wrenches[rows, 2] > FINISH_CONTACT_FORCE]
+            if len(touching):
+                first[rows] = touching[0]
+        return self.starts <= first[self.starts]
 
     def _decode(self, dataset, key: str) -> torch.Tensor:
         """Every frame of ``key``, in table order. Each video file is decoded once from the

@@ -61,20 +61,25 @@ class SFTConfig:
     # kind of deviation from R7; the two weights multiply where both apply.
     final_weight: float = 1.0
     final_seconds: float = 1.0
+    # Chunks that start at or before their demonstration's first contact (DemoChunks.
+    # approaching: the approach to where it touches, a fifth of the sweeps' frames; docs/prior.md
+    # "Session 37") are drawn approach_weight times as often; the same kind of deviation.
+    approach_weight: float = 1.0
 
 
 # Settings added after the first checkpoints were written: what those runs used.
 _OLDER_RUNS = {"init_from": None, "backbone": TINY_BACKBONE, "freeze_vision_encoder": False,
                "gate_lr": None, "recovery_weight": 1.0, "recovery_seconds": 2.0,
-               "final_weight": 1.0, "final_seconds": 1.0}
+               "final_weight": 1.0, "final_seconds": 1.0, "approach_weight": 1.0}
 
 
 def start_weights(demos: DemoChunks, config: SFTConfig) -> np.ndarray | None:
     """The probability of each of ``demos.starts`` being drawn, or None for R7's uniform
     draw."""
-    if config.recovery_weight == 1.0 and config.final_weight == 1.0:
+    if (config.recovery_weight, config.final_weight, config.approach_weight) == (1.0,) * 3:
         return None
-    for name in ("recovery_weight", "recovery_seconds", "final_weight", "final_seconds"):
+    for name in ("recovery_weight", "recovery_seconds", "final_weight", "final_seconds",
+                 "approach_weight"):
         if getattr(config, name) <= 0:
             raise ForceRFTError(f"--{name.replace('_', '-')} must be > 0, got "
                                 f"{getattr(config, name):g}")
@@ -87,6 +92,8 @@ def start_weights(demos: DemoChunks, config: SFTConfig) -> np.ndarray | None:
         weights[recovering] *= config.recovery_weight
     if config.final_weight != 1.0:
         weights[demos.finishing(config.final_seconds)] *= config.final_weight
+    if config.approach_weight != 1.0:
+        weights[demos.approaching()] *= config.approach_weight
     return weights / weights.sum()
 
 
@@ -236,6 +243,7 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
                "frames": demos.size, "chunk_starts": len(demos.starts),
                "recovering_starts": int(demos.recovering(config.recovery_seconds).sum()),
                "finishing_starts": int(demos.finishing(config.final_seconds).sum()),
+               "approaching_starts": int(demos.approaching().sum()),
                "final_loss_mean_last_500": float(np.mean(losses[-500:])),
                "update_time_median_s": float(np.median(step_times)) if step_times else None,
                "updates_this_run": len(step_times),
