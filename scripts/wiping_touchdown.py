@@ -1,0 +1,65 @@
+"""Where wiping records first touch the board, against where the sweeping expert touches
+(issue 10's diagnosis, docs/prior.md "Session 37").
+
+    .venv/bin/python scripts/wiping_touchdown.py RECORDS_DIR [--ink-region 0.08 0.12]
+
+RECORDS_DIR holds ``episode_NNNNN.mcap`` files (``forcerft evaluate --records DIR``). For
+each: the felt's start and its position at the first decision pressing with f_z > 3 N (the
+expert's touch threshold), in mm from the first waypoint of ``expert.sweep_start: corner``
+(the ink region's -x end of its -y line, which every corner demonstration touches), and
+their median. The felt's position comes from the measured TCP and the episode's true grasp.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+from pathlib import Path
+
+import numpy as np
+
+from forcerft_drake.records import read_episode
+from forcerft_drake.tasks import make_task
+from forcerft_drake.tasks.wiping import EraserGrasp
+from forcerft_drake.tasks.wiping_sweeps import sweep_lines
+
+TOUCH_FORCE = 3.0  # N, SweepingController's touch threshold
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("records", type=Path)
+    parser.add_argument("--ink-region", type=float, nargs=2, default=[0.08, 0.12],
+                        metavar=("X", "Y"), help="scene.ink_region of the episodes (m)")
+    args = parser.parse_args()
+    task = make_task("wiping")
+    task.ink_region = tuple(args.ink_region)
+    paths = sorted(args.records.glob("episode_*.mcap"))
+    if not paths:
+        parser.error(f"{args.records}: no episode_*.mcap records")
+    distances = []
+    for path in paths:
+        seed = int(path.stem.split("_")[1])
+        init = task.sample_initial_state(seed)
+        grasp = EraserGrasp(init.params["grasp"])
+        corner = sweep_lines(init.params["board"][:2], np.asarray(args.ink_region) / 2)[0][0]
+        decisions = read_episode(path).decisions
+        start = grasp.felt_from_tcp(np.asarray(decisions[0]["s"]))[:2]
+        touch = next((d for d in decisions if d["w"][2] > TOUCH_FORCE), None)
+        to_corner = 1000 * (corner - start)
+        line = f"{seed}: start {np.hypot(*to_corner):4.0f} mm from the corner"
+        if touch is None:
+            print(line + ", never touches")
+            continue
+        off = 1000 * (grasp.felt_from_tcp(np.asarray(touch["s"]))[:2] - corner)
+        distances.append(float(np.hypot(*off)))
+        print(f"{line}; touches at {touch['t_feedback']:5.1f} s, x {off[0]:+5.0f} y "
+              f"{off[1]:+5.0f} mm from it ({distances[-1]:3.0f} mm)")
+    if distances:
+        print(f"touch-down from the corner: median {statistics.median(distances):.0f} mm "
+              f"({min(distances):.0f}-{max(distances):.0f}) over {len(distances)} records")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
