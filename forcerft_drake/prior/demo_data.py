@@ -224,7 +224,7 @@ class DemoChunks:
 
     def approaching(self) -> np.ndarray:
         """Of ``starts``, those at or before their episode's first frame in contact (f_z >
-        FINISH_CONTACT_FORCE): the approach, a second or two of each demonstration, where
+        FINISH_CONTACT_FORCE): the approach, the first seconds of each demonstration, where
         the demonstrator goes from its start to where it touches (wiping's start corner;
         docs/prior.md, "Session 37"). None in an episode that never touches."""
         first = np.full(self.size, -1, dtype=int)
