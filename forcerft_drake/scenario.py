@@ -143,7 +143,7 @@ class ExpertSection:
     # over the whole ink region (sweeps); tasks/wiping.py, WIPES.
     wipe: str = "strokes"
     # Wiping, with wipe: sweeps: from the line and end nearer the start (nearest) or always
-    # from the region's -x end of its -y line (corner); tasks/wiping.py, SWEEP_STARTS.
+    # from the region's -x end of its -y line (corner); tasks/wiping_sweeps.py, SWEEP_STARTS.
     sweep_start: str = "nearest"
 
 
@@ -373,13 +373,8 @@ def validate(s: Scenario) -> None:
     """The checks beyond types: choices, ranges and what goes together."""
     from forcerft_drake.tasks import TASKS
     from forcerft_drake.tasks.insertion import LIFT, MISS_RADII, RECOVER_HEIGHTS, TURN_AT
-    from forcerft_drake.tasks.wiping import (
-        BETWEEN_STROKES,
-        FINISHES,
-        STROKE_ORDERS,
-        SWEEP_STARTS,
-        WIPES,
-    )
+    from forcerft_drake.tasks.wiping import BETWEEN_STROKES, FINISHES, STROKE_ORDERS, WIPES
+    from forcerft_drake.tasks.wiping_sweeps import SWEEP_STARTS
 
     if not s.task:
         raise ForceRFTError("task: required (one of " + ", ".join(sorted(TASKS)) + ")")

@@ -53,12 +53,6 @@ FINISHES = ("in_place", "centre")
 # "sweeps", in overlapping pressed lines over the whole ink region, whatever is written there
 # (tasks/wiping_sweeps.py: its path is a function of the board's pose and its start).
 WIPES = ("strokes", "sweeps")
-# Where the sweeping expert starts (scenario key expert.sweep_start): "nearest", the line and
-# end nearer the eraser's start, or "corner", always the region's -x end of its -y line. The
-# nearer corner is a discrete function of the start, and a prior averages the corners to a
-# touch-down outside every demonstration (docs/prior.md, session 36); from one corner the
-# first target is a function of the board's pose only.
-SWEEP_STARTS = ("nearest", "corner")
 # The board region (x, y extents in m, centred on the board) in which the strokes are
 # written (scenario key scene.ink_region). The default spreads two or three strokes over
 # 20 x 30 cm of the 40 x 50 cm board, anywhere; the paper's board carries one written text
@@ -76,7 +70,7 @@ class Wiping(Task):
     between_strokes = "lift"  # the expert's (BETWEEN_STROKES; likewise)
     finish = "in_place"  # the expert's (FINISHES; likewise)
     wipe = "strokes"  # the expert's (WIPES; likewise)
-    sweep_start = "nearest"  # the sweeping expert's (SWEEP_STARTS; likewise)
+    sweep_start = "nearest"  # the sweeping expert's (wiping_sweeps.SWEEP_STARTS; likewise)
     ink_region = INK_REGION  # the scene's (scenario.scenario_task sets it)
 
     def sample_initial_state(self, seed: int) -> InitialState:

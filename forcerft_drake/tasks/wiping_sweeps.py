@@ -23,6 +23,12 @@ from forcerft_drake.tasks.wiping_passes import slide_toward
 BAND = 0.035  # m between lines: the felt's 40 mm short side, less an overlap for the yaw
 OVERRUN = 0.03  # m past the region's ends: a cell at the edge slides the felt's full length
 MAX_CYCLES = 4  # sweeps of the region before it gives up and lifts (ink left: a failure)
+# Where it starts (scenario key expert.sweep_start): "nearest", the line and end nearer the
+# eraser's start, or "corner", always the region's -x end of its -y line. The nearer corner
+# is a discrete function of the start, and a prior averages the corners to a touch-down
+# outside every demonstration (docs/prior.md, session 36); from one corner the first target
+# is a function of the board's pose only.
+SWEEP_STARTS = ("nearest", "corner")
 
 
 def sweep_lines(centre, half_extents) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -41,14 +47,14 @@ class SweepingController(ScriptedController):
     (integral regulation on the press depth from the wrist force), going from the end of a
     line to the start of the next without lifting, boustrophedon. The first line is the one
     nearer its start, from the nearer end (``start="nearest"``), or the -y line from its -x
-    end (``start="corner"``; wiping.SWEEP_STARTS). After a cycle it reads the (privileged) ink: any
+    end (``start="corner"``; SWEEP_STARTS). After a cycle it reads the (privileged) ink: any
     left, it sweeps the lines again in reverse order, at most MAX_CYCLES; none, it lifts to
     ``hover`` where it is and holds still. ``grasp`` maps felt positions to TCP poses
     (wiping.EraserGrasp)."""
 
     def __init__(self, init: InitialState, grasp, region, hover: float,
                  target_force: float = 12.0, start: str = "nearest"):
-        if start not in ("nearest", "corner"):
+        if start not in SWEEP_STARTS:
             raise ValueError(f"start {start!r}: nearest or corner")
         super().__init__(init)
         self._ink = self.DeclareVectorInputPort(
