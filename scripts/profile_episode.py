@@ -2,17 +2,22 @@
 its wall time by part, ending with ``plant share: NN %``.
 
 How each row is measured:
-- **plant discrete step**: the episode's number of 2 ms steps times the median cost of one
-  ``MultibodyPlant`` discrete update (contact geometry, SAP solve), timed on copies of the
-  simulation context saved every 0.5 s of the episode, with the plant's inputs evaluated
-  first so that only the plant's own step is timed;
+- **plant discrete step**: the plant alone (MultibodyPlant and SceneGraph in a diagram of
+  their own, no Python system in it) replaying the episode's plant inputs (the arm's
+  torques and the fingers' desired state, recorded at every 2 ms step of a third run of
+  the episode and played back step for step), from the same initial state to the same
+  time, in 0.1 s windows that start from the episode's own states (see replay_plant);
+  its wall time. (Until session 38 this row sampled one step on copies of
+  the context and counted it 149 % of an expert episode: the copies' cold caches.)
 - **camera rendering**: the renders the episode made (calls of the RGBA->RGB converter after
   each sensor) times the median cost of rendering both cameras on those saved contexts;
 - **Python systems** (impedance loop and F/T sensor; prior inference; actor, filter and
   arbiter; recorder; tasks' operators and detectors): their self time under cProfile in a
   second run of the same episode, with the C calls they make (torch, numpy, pydrake
   evaluations that do not re-enter the simulator) counted to their caller; cProfile inflates
-  Python time, so these rows are upper bounds, scaled by the second run's overhead. The
+  Python time, so these rows are scaled by the second run's overhead: estimates, as
+  cProfile's cost per call falls unevenly (timed in place with perf_counter, the expert's
+  impedance loop took 28 % of the episode where this row reads 17 %). The
   prior decodes in a thread of its own (``MotionPrior``, overlapped with the plant), which
   cProfile does not see: its row adds the time the diagram's thread waited for decodings
   in the first run, and a line below the table gives the decodings' own total;
@@ -36,7 +41,7 @@ from pathlib import Path
 
 import torch
 
-from forcerft_drake.episode import run_episode
+from forcerft_drake.episode import CHECK_PERIOD, run_episode
 from forcerft_drake.scenario import PRIOR_CONTROLLERS, load_scenario
 
 GROUPS = (  # (row, path fragments of the Python files it owns), first match wins
@@ -117,55 +122,110 @@ class Snapshots:
         builder.AddNamedSystem("profile_tap", Tap())
 
 
-def _timed(fn, repeats: int = 3) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return best
+def _timed(fn) -> float:
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
 
 
-def sample_costs(scenario, seed: int, times: list[float]) -> tuple[float, float]:
-    """Median cost of one plant discrete update and of one render of both cameras, on
-    contexts of the same episode replayed to ``times``."""
+def record_plant_inputs(scenario, seed: int, duration: float, times: list[float]):
+    """A third run of the episode to ``duration``, recording the plant's inputs at every
+    step and timing both cameras' renders on copies of the context at ``times``. Returns
+    (step times, arm torques, finger desired states and plant states at each, the median
+    cost of one render)."""
     from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import EventStatus
 
     from forcerft_drake.episode import build_episode
 
     bundle = build_episode(scenario, seed)
     if bundle.prior is not None:
         bundle.prior.reset(seed)
+    station, plant = bundle.station, bundle.station.plant
     simulator = Simulator(bundle.diagram)
-    station = bundle.station
     station.set_initial_state(simulator.get_mutable_context())
+    steps, torques, fingers, states = [], [], [], []
+
+    h = scenario.station.time_step
+
+    def monitor(root):
+        # After each step the plant's inputs are the controller's new state: what the
+        # plant's next step reads. The monitor also runs where an AdvanceTo ends between
+        # two steps: nothing has changed there, and one value per step is kept.
+        t = root.get_time()
+        if abs(t / h - round(t / h)) > 1e-6:
+            return EventStatus.Succeeded()
+        if steps and abs(t - steps[-1]) < h / 2:
+            steps.pop(), torques.pop(), fingers.pop(), states.pop()
+        context = plant.GetMyContextFromRoot(root)
+        steps.append(t)
+        states.append(plant.GetPositionsAndVelocities(context))
+        torques.append(plant.get_actuation_input_port(station.arm).Eval(context).copy())
+        fingers.append(plant.get_desired_state_input_port(station.tool).Eval(context).copy())
+        return EventStatus.Succeeded()
+
+    simulator.set_monitor(monitor)
     simulator.Initialize()
-    plant_costs, render_costs = [], []
-    for t in times:
+    render_costs = []
+    for t in [t for t in times if t < duration] + [duration]:
         simulator.AdvanceTo(t)
-        root = simulator.get_context()
-        for _ in range(2):
-            clone = root.Clone()
-            plant = station.plant
-            plant_context = plant.GetMyContextFromRoot(clone)
-            # A clone keeps its cache; setting the state (to itself) makes the step compute.
-            plant.SetPositionsAndVelocities(plant_context,
-                                            plant.GetPositionsAndVelocities(plant_context))
-            for index in range(plant.num_input_ports()):  # inputs first: not the plant's
-                port = plant.get_input_port(index)
-                if port.HasValue(plant_context):
-                    port.Eval(plant_context)
-            # The plant's forced discrete update is its time step (the same computation as
-            # the periodic one the simulator runs: contact geometry, then the SAP solve).
-            plant_costs.append(_timed(lambda c=plant_context, p=plant: (
-                p.ExecuteForcedEvents(c, publish=False)), repeats=1))
-            if scenario.station.cameras:
-                station_context = station.GetMyContextFromRoot(clone)
-                render_costs.append(_timed(lambda c=station_context: [
-                    station.GetOutputPort(n).Eval(c) for n in ("camera_ext",
-                                                                "camera_wrist")], repeats=1))
-    return (statistics.median(plant_costs),
-            statistics.median(render_costs) / 2 if render_costs else 0.0)
+        if scenario.station.cameras and t < duration:
+            clone = simulator.get_context().Clone()
+            station_context = station.GetMyContextFromRoot(clone)
+            render_costs.append(_timed(lambda c=station_context: [
+                station.GetOutputPort(n).Eval(c) for n in ("camera_ext", "camera_wrist")]))
+    if bundle.prior is not None:
+        bundle.controller.GetSubsystemByName("motion_prior").finish()
+    render = statistics.median(render_costs) / 2 if render_costs else 0.0
+    return steps, torques, fingers, states, render
+
+
+def replay_plant(scenario, seed: int, steps, torques, fingers, states):
+    """The plant alone on the recorded inputs, window by window: (its wall time over all
+    windows, the largest difference between a window's last positions and the episode's).
+
+    Each 0.1 s window (the episode's outcome-check period) starts from the episode's own
+    state: torques replayed open loop drift from a closed-loop trajectory within about a
+    second (the impedance loop's feedback is not there to correct them), and the episode's
+    contact states are what is to be timed. Setting the state clears the plant's caches,
+    as the episode's 10 Hz unrestricted updates do."""
+    import numpy as np
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    from forcerft_drake.scenario import scenario_task
+    from forcerft_drake.stations.sim_station import add_station_plant
+
+    task = scenario_task(scenario)
+    builder = DiagramBuilder()
+    plant, _, arm, tool, _ = add_station_plant(builder, task, task.sample_initial_state(seed),
+                                               scenario.station)
+    h = scenario.station.time_step
+    # Zero-order holds switching half a step before each recorded step time, so that the
+    # step at t reads the value recorded at t however t's last bits fall.
+    breaks = np.concatenate([np.asarray(steps) - h / 2, [steps[-1] + h / 2]])
+    for values, port in ((torques, plant.get_actuation_input_port(arm)),
+                         (fingers, plant.get_desired_state_input_port(tool))):
+        values = np.asarray(values).T
+        source = builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(
+            breaks, np.hstack([values, values[:, -1:]]))))
+        builder.Connect(source.get_output_port(), port)
+    simulator = Simulator(builder.Build())
+    root = simulator.get_mutable_context()
+    context = plant.GetMyMutableContextFromRoot(root)
+    plant.SetPositionsAndVelocities(context, states[0])
+    simulator.Initialize()
+    window = max(1, round(CHECK_PERIOD / h))
+    wall, deviation = 0.0, 0.0
+    for start in range(0, len(steps) - 1, window):
+        end = min(start + window, len(steps) - 1)
+        plant.SetPositionsAndVelocities(context, states[start])
+        wall += _timed(lambda t=steps[end]: simulator.AdvanceTo(t))
+        deviation = max(deviation, float(abs(plant.GetPositionsAndVelocities(context)
+                                             - states[end])[:plant.num_positions()].max()))
+    return wall, deviation
 
 
 def meshcat(args):
@@ -205,9 +265,12 @@ def main() -> int:
         profiled, _ = run_episode(scenario, seed, record_path=path, meshcat=meshcat(args))
         profile.disable()
     steps = round(result.duration / scenario.station.time_step)
-    plant_cost, render_cost = sample_costs(scenario, seed, snapshots.times)
+    times, torques, fingers, states, render_cost = record_plant_inputs(
+        scenario, seed, result.duration, snapshots.times)
+    plant_wall, deviation = replay_plant(scenario, seed, times, torques, fingers, states)
+    plant_cost = plant_wall / max(1, len(times) - 1)
     overhead = profiled.wall_time / wall  # cProfile's slowdown of the same episode
-    rows = {"plant discrete step": steps * plant_cost,
+    rows = {"plant discrete step": plant_wall,
             "camera rendering": renders(profile) * render_cost}
     rows.update({row: t / overhead for row, t in python_rows(profile).items()})
     decoding = None
@@ -234,13 +297,16 @@ def main() -> int:
     if decoding is not None:
         print(f"prior decoding, in its own thread: {decoding[0]} chunks, {decoding[1]:.1f} s; "
               f"the diagram's thread waited {decoding[2]:.1f} s of it (the row above)")
+    print(f"the plant alone replayed the episode's {len(times) - 1} steps in 0.1 s windows "
+          f"from its states; every window ended within {deviation:.1e} (m or rad) of them")
     share = rows["plant discrete step"] / wall
     print(f"plant share: {100 * share:.0f} %")
     if args.json:
         args.json.write_text(json.dumps({
             "scenario": scenario.name, "seed": seed, "controller": scenario.controller,
             "record": record, "duration_s": result.duration, "wall_s": wall, "cpu": cpu,
-            "rows_s": rows, "plant_share": share, "cprofile_overhead": overhead}, indent=2))
+            "rows_s": rows, "plant_share": share, "cprofile_overhead": overhead,
+            "replay_deviation": deviation}, indent=2))
     return 0
 
 

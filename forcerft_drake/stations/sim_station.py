@@ -63,6 +63,34 @@ class StationConfig:
         return cls(impedance=impedance, **data)
 
 
+def add_station_plant(builder: DiagramBuilder, task: StationTask, init: StationInitialState,
+                      config: StationConfig):
+    """The station's MultibodyPlant and SceneGraph, finalized: the arm and tool, the table
+    and the task's scene. Returns (plant, scene_graph, arm, tool, task_extras), the last
+    the per-episode handles of the task's scene (e.g. geometry ids of whiteboard ink).
+    Shared with the profiler's replay of the plant alone (scripts/profile_episode.py)."""
+    plant_config = MultibodyPlantConfig(
+        time_step=config.time_step,
+        contact_model="hydroelastic_with_fallback",
+        discrete_contact_approximation=(config.contact_approximation
+                                        or task.contact_approximation),
+    )
+    plant, scene_graph = AddMultibodyPlant(plant_config, builder)
+    arm, tool = add_arm_and_tool(plant)
+    # The 2F-85's linkage moves both fingers together. Without the coupling, two
+    # force-saturated fingers let a held object drift freely along the closing axis.
+    plant.AddCouplerConstraint(plant.GetJointByName(FINGER_JOINTS[0]),
+                               plant.GetJointByName(FINGER_JOINTS[1]), 1.0, 0.0)
+    table = Parser(plant).AddModels(str(object_path("table")))[0]
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("table", table))
+    # Plain attributes of the station, as they describe the built diagram, not its state
+    # (with the bookkeeping of root-level scene changes).
+    task_extras = task.add_scene(plant, init) or {}
+    plant.Finalize()
+    plant.set_name("plant")
+    return plant, scene_graph, arm, tool, task_extras
+
+
 class SimStation(Diagram):
     """MultibodyPlant (hydroelastic contact) + Cartesian impedance control + sensors."""
 
@@ -73,27 +101,9 @@ class SimStation(Diagram):
         self.task, self.init = task, init
         self.config = config = config or StationConfig()
         builder = DiagramBuilder()
-        plant_config = MultibodyPlantConfig(
-            time_step=config.time_step,
-            contact_model="hydroelastic_with_fallback",
-            discrete_contact_approximation=(config.contact_approximation
-                                            or task.contact_approximation),
-        )
-        plant, scene_graph = AddMultibodyPlant(plant_config, builder)
+        plant, scene_graph, self.arm, self.tool, self.task_extras = add_station_plant(
+            builder, task, init, config)
         self.plant, self.scene_graph = plant, scene_graph
-        self.arm, self.tool = add_arm_and_tool(plant)
-        # The 2F-85's linkage moves both fingers together. Without the coupling, two
-        # force-saturated fingers let a held object drift freely along the closing axis.
-        plant.AddCouplerConstraint(plant.GetJointByName(FINGER_JOINTS[0]),
-                                   plant.GetJointByName(FINGER_JOINTS[1]), 1.0, 0.0)
-        table = Parser(plant).AddModels(str(object_path("table")))[0]
-        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("table", table))
-        # Per-episode handles of the task's scene (e.g. geometry ids of whiteboard ink) and
-        # bookkeeping of root-level scene changes; plain attributes because they describe the
-        # built diagram, not its state.
-        self.task_extras = task.add_scene(plant, init) or {}
-        plant.Finalize()
-        plant.set_name("plant")
 
         controller = builder.AddSystem(
             CartesianImpedanceController(config.time_step, config.impedance))
