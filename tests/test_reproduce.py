@@ -173,29 +173,27 @@ def test_dry_run_states_units_and_time(tmp_path, capsys):
     assert cli.main(["reproduce", "--out", str(tmp_path / "r"), "--tasks", "juggling"]) == 2
 
 
-@pytest.mark.runs_first
-def test_a_tiny_real_plan_end_to_end(tmp_path):
-    """The real units: plug insertion, 2 trials, 1-minute online budgets (R29, R30). The
-    report's Table I counts are those of the trial result files. 121 s alone on the 2-core
-    AMD EPYC VM (session 29), within issue 13's CI goal of 5 min; in the default suite since
-    session 30, its workers spawned (forked ones hung there once, on inherited locks)."""
+def _tiny_real_plan(out, trials: int, budget_minutes: float):
+    """The real units on plug insertion (R29, R30): ``trials`` seeds, online budgets of
+    ``budget_minutes``. The report's Table I counts are those of the trial result files;
+    every trial wrote its record; a second call finds everything done."""
     from forcerft_drake import cli
+    from forcerft_drake.records import read_episode
 
-    out = tmp_path / "tiny"
-    argv = ["reproduce", "--out", str(out), "--tasks", "plug_insertion", "--trials", "2",
-            "--budget-minutes", "1", "--no-ablations", "--jobs", "2", "--quiet"]
+    argv = ["reproduce", "--out", str(out), "--tasks", "plug_insertion", "--trials",
+            str(trials), "--budget-minutes", str(budget_minutes), "--no-ablations", "--jobs",
+            "2", "--quiet"]
     assert cli.main(argv) == 0
     done = reproduce.load_done(out)
-    assert len(done) == 2 * 2 + 2 + 2 * 2  # prior trials, two online runs, their actors
+    # prior trials, two online runs, their actors' trials
+    assert len(done) == trials * 2 + 2 + 2 * trials
     report = (out / "report.md").read_text()
     for method, label in (("smolvla_sft", "SmolVLA-SFT"), ("force_prior",
                                                           "force-conditioned prior")):
         k = sum(r["success"] for r in done.values()
                 if r["unit"]["kind"] == "trial" and r["unit"]["method"] == method)
-        assert f"| {label} | {k}/2 [" in report
+        assert f"| {label} | {k}/{trials} [" in report
     # Every trial wrote its MCAP record, and the report reads them where the order fails.
-    from forcerft_drake.records import read_episode
-
     for result in done.values():
         if result["unit"]["kind"] == "trial":
             record = read_episode(out / result["record"])
@@ -207,6 +205,24 @@ def test_a_tiny_real_plan_end_to_end(tmp_path):
         assert "trials have no records" not in report
     assert cli.main(argv) == 0  # a second call finds everything done
     assert len(reproduce.load_done(out)) == len(done)
+
+
+@pytest.mark.runs_first
+def test_a_tiny_real_plan_end_to_end(tmp_path):
+    """The real units, as small as they go: one trial per method and 15 s online budgets.
+    68 s alone on the 2-core AMD EPYC VM (session 38), against 147 s for the 2-trial,
+    1-minute plan that the default suite ran until then (its slowest test by 6x; now
+    ``-m slow``, below): the same units, the same checks (issue 14)."""
+    _tiny_real_plan(tmp_path / "tiny", trials=1, budget_minutes=0.25)
+
+
+@pytest.mark.slow
+def test_a_small_real_plan_end_to_end(tmp_path):
+    """The same with 2 trials and 1-minute online budgets: 121 s alone on the 2-core AMD
+    EPYC VM (session 29), within issue 13's CI goal of 5 min; in the default suite from
+    session 30 to 37, its workers spawned (forked ones hung there once, on inherited
+    locks)."""
+    _tiny_real_plan(tmp_path / "small", trials=2, budget_minutes=1)
 
 
 # -- the report's "why" paragraphs -------------------------------------------------------------
