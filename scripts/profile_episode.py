@@ -18,9 +18,10 @@ How each row is measured:
   Python time, so these rows are scaled by the second run's overhead: estimates, as
   cProfile's cost per call falls unevenly (timed in place with perf_counter, the expert's
   impedance loop took 28 % of the episode where this row reads 17 %). The
-  prior decodes in a thread of its own (``MotionPrior``, overlapped with the plant), which
-  cProfile does not see: its row adds the time the diagram's thread waited for decodings
-  in the first run, and a line below the table gives the decodings' own total;
+  prior decodes in a thread of its own (``MotionPrior``, overlapped with the plant), whose
+  time (which cProfile sees since Python 3.12) is left out of the row: the row is the
+  prior's work in the diagram's thread plus the time that thread waited for decodings in
+  the first run, and a line below the table gives the decodings' own total;
 - **Drake framework and the rest**: the episode's wall time minus the rows above (event
   dispatch, cache, the visualizer's publishing, pybind11 crossings).
 
@@ -88,6 +89,13 @@ def python_rows(profile: cProfile.Profile) -> dict[str, float]:
         row = _group(filename)
         if row:
             rows[row] = rows.get(row, 0.0) + tottime
+    # Since Python 3.12 cProfile sees every thread (sys.monitoring), the MotionPrior's
+    # decoding thread included: that time is not the diagram's thread's, and the first
+    # run's wait for it is added below.
+    threaded = sum(cumtime for (filename, _, name), (_, _, _, cumtime, _) in stats.items()
+                   if filename.endswith("systems/motion_prior.py") and name == "_in_thread")
+    if threaded and "prior inference" in rows:
+        rows["prior inference"] = max(0.0, rows["prior inference"] - threaded)
     return rows
 
 
@@ -274,7 +282,7 @@ def main() -> int:
             "camera rendering": renders(profile) * render_cost}
     rows.update({row: t / overhead for row, t in python_rows(profile).items()})
     decoding = None
-    if bundle.prior is not None:  # decoded in its own thread, which cProfile does not see
+    if bundle.prior is not None:  # the diagram's thread waited this long for the decoding thread
         motion = bundle.controller.GetSubsystemByName("motion_prior")
         decoding = (len(motion.chunk_seconds), sum(motion.chunk_seconds),
                     motion.waited_seconds)
