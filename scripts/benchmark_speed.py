@@ -1,7 +1,7 @@
 """Speed of this tree against a baseline tree, as interleaved A/B runs (issue 14).
 
     .venv/bin/python scripts/benchmark_speed.py [--baseline REV | --baseline-dir DIR]
-        [--case station main] [--seed 0] [--horizon S] [--pairs 5]
+        [--case station main] [--seed 0] [--horizon S] [--pairs 5] [--set KEY=VALUE ...]
 
 Each case is one episode from the same initial state, run in a fresh process per trial,
 alternately on the baseline (``git archive REV``, default HEAD, or a source tree DIR) and on
@@ -10,7 +10,9 @@ It prints per case the median wall time of each side (diagram construction exclu
 ratio (baseline / this tree: > 1 means this tree is faster), the same for the process's CPU
 time (steadier than wall time where other jobs share the cores) and whether the two ended in
 bit-identical states: every discrete state of the whole diagram hashed at the end, with the
-outcome and the simulated time. A change that is not meant to be physical must print
+outcome and the simulated time. ``--set KEY=VALUE`` applies a scenario setting to this
+tree's runs only (a faster option against the default, e.g.
+``station.impedance.compiled=true``). A change that is not meant to be physical must print
 ``identical: yes``.
 
 Cases:
@@ -44,7 +46,7 @@ CASES = {  # name: (scenario file, controller, record)
 }
 
 
-def child(case: str, seed: int, horizon: float | None) -> dict:
+def child(case: str, seed: int, horizon: float | None, settings: dict | None = None) -> dict:
     """One episode of ``case`` with whatever ``forcerft_drake`` is first on sys.path; the
     same loop as ``run_episode`` (the outcome checks of ``advance_until_done``), cut at
     ``horizon``."""
@@ -60,7 +62,7 @@ def child(case: str, seed: int, horizon: float | None) -> dict:
 
     path, controller, record = CASES[case]
     scenario = load_scenario(str(Path.cwd() / path), {"controller": controller,
-                                                       "seed": seed})
+                                                       "seed": seed, **(settings or {})})
     task = make_task(scenario.task)
     if horizon is not None:
         task.time_limit = min(task.time_limit, horizon)
@@ -89,9 +91,12 @@ def child(case: str, seed: int, horizon: float | None) -> dict:
             "package": str(Path(forcerft_drake.__file__).parent.parent)}
 
 
-def run_child(tree: Path, case: str, seed: int, horizon: float | None) -> dict:
+def run_child(tree: Path, case: str, seed: int, horizon: float | None,
+              settings: list[str] = ()) -> dict:
     command = [sys.executable, str(Path(__file__).resolve()), "--child", case,
                "--seed", str(seed)]
+    for setting in settings:
+        command += ["--set", setting]
     if horizon is not None:
         command += ["--horizon", str(horizon)]
     env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1")
@@ -123,10 +128,19 @@ def main() -> int:
     parser.add_argument("--horizon", type=float, help="simulated s at most per episode")
     parser.add_argument("--pairs", type=int, default=5, help="A/B pairs per case")
     parser.add_argument("--json", type=Path, help="also write the results as JSON")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a scenario setting for this tree's runs only (repeatable), "
+                        "e.g. station.impedance.compiled=true")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        print(json.dumps(child(args.child, args.seed, args.horizon)))
+        import yaml
+
+        settings = {}
+        for setting in args.set:
+            key, _, value = setting.partition("=")
+            settings[key] = yaml.safe_load(value)
+        print(json.dumps(child(args.child, args.seed, args.horizon, settings)))
         return 0
 
     with tempfile.TemporaryDirectory() as scratch:
@@ -140,7 +154,8 @@ def main() -> int:
             subprocess.run(["tar", "-x", "-C", str(base)], input=archive, check=True)
             label = args.baseline
         this = args.this_dir.resolve()
-        print(f"baseline {label} against this tree ({this}); CPU {cpu_name()}, "
+        print(f"baseline {label} against this tree ({this}"
+              f"{', ' + ' '.join(args.set) if args.set else ''}); CPU {cpu_name()}, "
               f"{os.cpu_count()} cores; seed {args.seed}, horizon {args.horizon}", flush=True)
         report = {}
         for case in args.case:
@@ -149,7 +164,8 @@ def main() -> int:
                 order = ("baseline", "this") if pair % 2 == 0 else ("this", "baseline")
                 for side in order:
                     tree = base if side == "baseline" else this
-                    runs[side].append(run_child(tree, case, args.seed, args.horizon))
+                    runs[side].append(run_child(tree, case, args.seed, args.horizon,
+                                                args.set if side == "this" else ()))
                     last = runs[side][-1]
                     print(f"  {case} {side:8s} wall {last['wall_s']:7.2f} s, "
                           f"CPU {last['cpu_s']:7.2f} s", flush=True)

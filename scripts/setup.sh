@@ -50,3 +50,6 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   fi
   echo "$want" > "$stamp"
 fi
+# The compiled impedance loop (station.impedance.compiled): numba compiles it once, about
+# half a minute, into its cache beside the modules; later runs load it in under a second.
+.venv/bin/python -m forcerft_drake.stations.impedance

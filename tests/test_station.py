@@ -124,3 +124,25 @@ def test_impedance_tracks_a_5_cm_step_smoothly():
     assert np.all(np.abs(samples[:, 1]) < 0.002) and np.all(np.abs(samples[:, 2] - 0.3) < 0.003)
     speeds = np.abs(np.diff(x)) / 0.02
     assert speeds.max() < 0.3  # the reference never moves faster than 0.25 m/s
+
+
+def test_the_compiled_loop_drives_the_expert_as_the_python_loop():
+    """Issue 14: with ``station.impedance.compiled`` the expert's plug insertion follows
+    the same path (the loops agree to round-off, so the contact-rich first 3 s end within
+    a micrometre of each other)."""
+    from forcerft_drake.episode import run_episode
+    from forcerft_drake.scenario import DIAGRAMS, load_scenario, scenario_task
+
+    ends = []
+    for compiled in (False, True):
+        scenario = load_scenario(DIAGRAMS / "plug_insertion.yaml", {
+            "controller": "expert", "station.impedance.compiled": compiled,
+            "station.cameras": False})
+        task = scenario_task(scenario)
+        task.time_limit = 3.0
+        result, bundle = run_episode(scenario, 1000, task=task)
+        station = bundle.station
+        assert station.controller.params.compiled is compiled
+        ends.append(result.final_task_state["plug_offset_xy"]
+                    + [result.final_task_state["plug_bottom_height"]])
+    np.testing.assert_allclose(ends[1], ends[0], rtol=0, atol=1e-6)

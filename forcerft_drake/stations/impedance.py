@@ -58,6 +58,10 @@ class ImpedanceParams:
     # s between updates of the configuration-dependent damping and null-space projector: they
     # change slowly with q, and recomputing them every 2 ms step costs a third of the loop.
     dynamics_period: float = 0.01
+    # The loop as one compiled call (stations/compiled_impedance.py, numba): the same law
+    # with its own kinematics, equal to round-off, not bit for bit; 1.4-1.8x on the
+    # station where the loop is most of the Python (README, "Simulation speed").
+    compiled: bool = False
 
 
 class CartesianImpedanceController(LeafSystem):
@@ -93,12 +97,19 @@ class CartesianImpedanceController(LeafSystem):
         # Operational-space damping D (6x6) and null-space projector N (7x7), row-major.
         self._dynamics_index = self.DeclareDiscreteState(36 + 49)
 
+        self._groups = (self._torque_index, self._finger_index, self._status_index,
+                        self._reference_index, self._dynamics_index)
         self.DeclareStateOutputPort("arm_torque", self._torque_index)
         self.DeclareStateOutputPort("finger_desired_state", self._finger_index)
         self.DeclareStateOutputPort("command_status", self._status_index)
 
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
-        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
+        self._kernel = None
+        if self.params.compiled:
+            self._kernel = _CompiledLoop(self._model, time_step)
+            self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._compiled_update)
+        else:
+            self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
 
     # -- helpers ----------------------------------------------------------------------------
     # This loop runs at every 2 ms plant step, so it avoids numpy's per-call overhead on
@@ -234,6 +245,53 @@ class CartesianImpedanceController(LeafSystem):
             self._reference_index, np.concatenate([X_reference.translation(), quat, [counter]]))
         discrete_state.set_value(self._dynamics_index, dynamics)
 
+    def _compiled_update(self, context, discrete_state):
+        """``_update`` as one compiled call (``params.compiled``); its inputs are evaluated
+        here, the wrench only where the stop check reads it."""
+        kernel = self._kernel
+        x = self._arm_state.Eval(context)
+        status = context.get_discrete_state(self._status_index).value()
+        reference = context.get_discrete_state(self._reference_index).value()
+        counter = int(reference[7]) + 1
+        # Python bools, so the compiled step has one signature.
+        check_wrench = bool(counter % self._stop_check_every == 0
+                            and status[STATUS_PROTECTIVE_STOP] <= 0.5)
+        outputs = kernel.step(
+            x[:7], x[7:], self._finger_state.Eval(context), status, reference,
+            context.get_discrete_state(self._dynamics_index).value(),
+            2 * context.get_discrete_state(self._finger_index).value()[0],
+            self._tcp_target.Eval(context), float(self._gripper_target.Eval(context)[0]),
+            self._wrench.Eval(context) if check_wrench else kernel.no_wrench, check_wrench,
+            bool(counter % self._dynamics_every == 0), kernel.params(self.params),
+            *kernel.arrays)
+        for index, value in zip(self._groups, outputs, strict=True):
+            discrete_state.set_value(index, value)
+
+
+class _CompiledLoop:
+    """What the compiled step takes besides the controller's state: the arm model's tree,
+    its limits and the posture (stations/compiled_impedance.py)."""
+
+    def __init__(self, model: ArmModel, time_step: float):
+        from forcerft_drake.stations import compiled_impedance
+        from forcerft_drake.stations.compiled_kinematics import Tree
+        from forcerft_drake.stations.kinematics import X_GRIPPER_TCP
+
+        tree = Tree.from_plant(model.plant)
+        self.step = compiled_impedance.step
+        self.time_step = time_step
+        self._params_vector = compiled_impedance.params_vector
+        self.no_wrench = np.zeros(6)
+        self.arrays = (
+            model.arm_q_lower.copy(), model.arm_q_upper.copy(), Q_HOME.copy(),
+            model.arm_effort.astype(float), tree.parent, tree.kind, tree.coordinate,
+            tree.X_PF, tree.X_FM0, tree.X_MB, tree.axis, tree.ancestor, tree.mass, tree.com,
+            tree.inertia, tree.reflected, tree.gravity, tree.body("gripper_base"),
+            X_GRIPPER_TCP.GetAsMatrix4())
+
+    def params(self, p: ImpedanceParams) -> np.ndarray:
+        return self._params_vector(p, self.time_step, 2 * MAX_HALF_WIDTH)
+
 
 def _norm(x: np.ndarray) -> float:
     """np.linalg.norm of a real vector is sqrt(x . x) (the same bits) at a tenth of its cost."""
@@ -266,3 +324,32 @@ def _step_towards(X_from: RigidTransform, X_to: RigidTransform, max_step: float,
     if angle > 1e-12:
         R = RotationMatrix(AngleAxis(angle, dw / angle)) @ R
     return RigidTransform(R, X_from.translation() + dp)
+
+
+def warm_up_compiled() -> None:
+    """Compile (or load from numba's cache, beside the modules) every function of the
+    compiled loop (``params.compiled``) and of its tests, with the types they are called
+    with: the first compilation takes about half a minute, a cached load a second or two
+    (scripts/setup.sh runs this after each installation)."""
+    from forcerft_drake.stations import compiled_kinematics as ck
+
+    controller = CartesianImpedanceController(0.002, ImpedanceParams(compiled=True))
+    kernel = controller._kernel
+    reference = np.array([0.5, 0.0, 0.3, 0.0, 1.0, 0.0, 0.0, 0.0])
+    target = np.array([0.5, 0.0, 0.3, np.pi, 0.0, 0.0])
+    for flag in (False, True):
+        kernel.step(Q_HOME.copy(), np.zeros(7), np.array([0.02, 0.02, 0.0, 0.0]),
+                    np.zeros(10), reference, np.zeros(85), 0.04, target, 0.04, np.zeros(6),
+                    flag, flag, kernel.params(controller.params), *kernel.arrays)
+    tree = ck.Tree.from_plant(controller._model.plant)
+    X, axes, origins = ck.forward(np.zeros(9), *tree.arrays())
+    ck.point_jacobian(X, axes, origins, tree.kind, tree.coordinate, tree.ancestor, 1,
+                      np.zeros(3), 7)
+    ck.gravity_torque(X, axes, origins, tree.kind, tree.coordinate, tree.ancestor, tree.mass,
+                      tree.com, tree.gravity, 7)
+    ck.mass_matrix(X, axes, origins, tree.kind, tree.coordinate, tree.ancestor, tree.mass,
+                   tree.com, tree.inertia, tree.reflected, 7)
+
+
+if __name__ == "__main__":
+    warm_up_compiled()
