@@ -59,8 +59,9 @@ class ImpedanceParams:
     # change slowly with q, and recomputing them every 2 ms step costs a third of the loop.
     dynamics_period: float = 0.01
     # The loop as one compiled call (stations/compiled_impedance.py, numba): the same law
-    # with its own kinematics, equal to round-off, not bit for bit; 1.4-1.8x on the
-    # station where the loop is most of the Python (README, "Simulation speed").
+    # with its own kinematics, equal to round-off, not bit for bit; the station 1.3-1.5x
+    # faster in one process (README, "Simulation speed"). Off until issue 2's table and
+    # the priors' figures are measured with it.
     compiled: bool = False
 
 
