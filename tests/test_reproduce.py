@@ -173,7 +173,7 @@ def test_dry_run_states_units_and_time(tmp_path, capsys):
     assert cli.main(["reproduce", "--out", str(tmp_path / "r"), "--tasks", "juggling"]) == 2
 
 
-def _tiny_real_plan(out, trials: int, budget_minutes: float):
+def _tiny_real_plan(out, trials: int, budget_minutes: float, jobs: int):
     """The real units on plug insertion (R29, R30): ``trials`` seeds, online budgets of
     ``budget_minutes``. The report's Table I counts are those of the trial result files;
     every trial wrote its record; a second call finds everything done."""
@@ -182,7 +182,7 @@ def _tiny_real_plan(out, trials: int, budget_minutes: float):
 
     argv = ["reproduce", "--out", str(out), "--tasks", "plug_insertion", "--trials",
             str(trials), "--budget-minutes", str(budget_minutes), "--no-ablations", "--jobs",
-            "2", "--quiet"]
+            str(jobs), "--quiet"]
     assert cli.main(argv) == 0
     done = reproduce.load_done(out)
     # prior trials, two online runs, their actors' trials
@@ -209,11 +209,13 @@ def _tiny_real_plan(out, trials: int, budget_minutes: float):
 
 @pytest.mark.runs_first
 def test_a_tiny_real_plan_end_to_end(tmp_path):
-    """The real units, as small as they go: one trial per method and 15 s online budgets.
-    68 s alone on the 2-core AMD EPYC VM (session 38), against 147 s for the 2-trial,
-    1-minute plan that the default suite ran until then (its slowest test by 6x; now
-    ``-m slow``, below): the same units, the same checks (issue 14)."""
-    _tiny_real_plan(tmp_path / "tiny", trials=1, budget_minutes=0.25)
+    """The real units, as small as they go: one trial per method and 15 s online budgets,
+    on one worker: with two, beside the suite's other worker, three busy processes on two
+    cores starved the paced loopback tests (a 100 ms libfranka timeout in CI, session 38);
+    two workers are tested with stand-in units (test_every_executor_gives_the_same_results)
+    and in the slow test below. Issue 14: the 2-trial, 1-minute plan that the default suite
+    ran until session 38 took 147 s alone with two workers, its slowest test by 6x."""
+    _tiny_real_plan(tmp_path / "tiny", trials=1, budget_minutes=0.25, jobs=1)
 
 
 @pytest.mark.slow
@@ -222,7 +224,7 @@ def test_a_small_real_plan_end_to_end(tmp_path):
     EPYC VM (session 29), within issue 13's CI goal of 5 min; in the default suite from
     session 30 to 37, its workers spawned (forked ones hung there once, on inherited
     locks)."""
-    _tiny_real_plan(tmp_path / "small", trials=2, budget_minutes=1)
+    _tiny_real_plan(tmp_path / "small", trials=2, budget_minutes=1, jobs=2)
 
 
 # -- the report's "why" paragraphs -------------------------------------------------------------
