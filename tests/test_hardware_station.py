@@ -24,6 +24,10 @@ from forcerft_drake.stations.impedance import STATUS_PROTECTIVE_STOP, STATUS_STO
 from forcerft_drake.stations.sim_station import SimStation, StationConfig
 from forcerft_drake.tasks import make_task
 
+# Paced at real time: the README's command runs them alone, after the parallel suite, so
+# that no other busy process shares the cores (issue 14).
+pytestmark = pytest.mark.paced
+
 LOOPBACK = Path(__file__).resolve().parents[1] / "diagrams/hardware_loopback/plug_insertion.yaml"
 
 

@@ -130,6 +130,7 @@ def test_teleoperated_demonstrations_in_simulation(tmp_path, monkeypatch):
     assert saved["fixture_error"] is None
 
 
+@pytest.mark.paced
 def test_collect_demos_on_the_paced_loopback_cell(tmp_path, monkeypatch, capsys):
     """End to end through the hardware code path (R20, R29, R30): recorded device reports
     move the TCP along x and press the success key; `forcerft collect-demos` writes one
