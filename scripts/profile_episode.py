@@ -10,7 +10,8 @@ How each row is measured:
   its wall time. (Until session 38 this row sampled one step on copies of
   the context and counted it 149 % of an expert episode: the copies' cold caches.)
 - **camera rendering**: the renders the episode made (calls of the RGBA->RGB converter after
-  each sensor) times the median cost of rendering both cameras on those saved contexts;
+  each sensor) times the median cost of rendering both cameras in place, every 0.5 s of a
+  third run, between decisions (the images stale, the step's caches warm);
 - **Python systems** (impedance loop and F/T sensor; prior inference; actor, filter and
   arbiter; recorder; tasks' operators and detectors): their self time under cProfile in a
   second run of the same episode, with the C calls they make (torch, numpy, pydrake
@@ -178,8 +179,11 @@ def record_plant_inputs(scenario, seed: int, duration: float, times: list[float]
     for t in [t for t in times if t < duration] + [duration]:
         simulator.AdvanceTo(t)
         if scenario.station.cameras and t < duration:
-            clone = simulator.get_context().Clone()
-            station_context = station.GetMyContextFromRoot(clone)
+            # In place: the sample times fall between decisions, so the images are stale
+            # and render afresh, on the caches the step left warm. (Until session 39 this
+            # timed copies of the context, whose copied render engine renders its first
+            # frame at several times the cost: 17 ms a render where 4-6 ms are paid.)
+            station_context = station.GetMyContextFromRoot(simulator.get_context())
             render_costs.append(_timed(lambda c=station_context: [
                 station.GetOutputPort(n).Eval(c) for n in ("camera_ext", "camera_wrist")]))
     if bundle.prior is not None:

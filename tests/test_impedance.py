@@ -131,3 +131,25 @@ def test_the_compiled_loop_is_the_python_loop_to_round_off(offset):
                                       python["finger_desired_state"])
         np.testing.assert_allclose(fast["command_status"], python["command_status"],
                                    rtol=0, atol=1e-12)
+
+
+def test_construction_loads_the_compiled_step_with_the_types_of_its_own_steps(monkeypatch):
+    """Issue 14: the controller calls the compiled step once on made-up arguments when it
+    is built, with the types the diagram's steps pass (with and without the wrench check
+    and the dynamics update): numba loads the one specialization there, not at a paced
+    station's first 2 ms step, and never compiles another in the middle of an episode."""
+    import numba
+
+    from forcerft_drake.stations import compiled_impedance
+
+    calls, real = [], compiled_impedance.step
+
+    def step(*args):
+        calls.append(tuple(numba.typeof(a) for a in args))
+        return real(*args)
+
+    monkeypatch.setattr(compiled_impedance, "step", step)
+    run_controller(TARGET + np.array([0.03, 0.0, 0.0, 0.0, 0.0, 0.0]), steps=30,
+                   wrench=(1.0, 0.0, 0.0, 0.0, 0.0, 0.0), compiled=True)
+    loaded, stepped = set(calls[:2]), set(calls[2:])
+    assert len(calls) == 2 + 30 and stepped <= loaded

@@ -289,9 +289,23 @@ class _CompiledLoop:
             tree.X_PF, tree.X_FM0, tree.X_MB, tree.axis, tree.ancestor, tree.mass, tree.com,
             tree.inertia, tree.reflected, tree.gravity, tree.body("gripper_base"),
             X_GRIPPER_TCP.GetAsMatrix4())
+        # numba loads the compiled code at the first call (0.4-0.9 s from its cache, half a
+        # minute to compile without one): here, so that a paced station's first 2 ms step
+        # does not stall its real-time loop, and a simulation's timing starts clean.
+        self.load(ImpedanceParams())
 
     def params(self, p: ImpedanceParams) -> np.ndarray:
         return self._params_vector(p, self.time_step, 2 * MAX_HALF_WIDTH)
+
+    def load(self, params: ImpedanceParams) -> None:
+        """One step on a made-up state at home, with and without the wrench check and the
+        dynamics update: the argument types of every call the controller makes."""
+        reference = np.array([0.5, 0.0, 0.3, 0.0, 1.0, 0.0, 0.0, 0.0])
+        target = np.array([0.5, 0.0, 0.3, np.pi, 0.0, 0.0])
+        for flag in (False, True):
+            self.step(Q_HOME.copy(), np.zeros(7), np.array([0.02, 0.02, 0.0, 0.0]),
+                      np.zeros(STATUS_SIZE), reference, np.zeros(36 + 49), 0.04, target, 0.04,
+                      np.zeros(6), flag, flag, self.params(params), *self.arrays)
 
 
 def _norm(x: np.ndarray) -> float:
@@ -335,13 +349,6 @@ def warm_up_compiled() -> None:
     from forcerft_drake.stations import compiled_kinematics as ck
 
     controller = CartesianImpedanceController(0.002, ImpedanceParams(compiled=True))
-    kernel = controller._kernel
-    reference = np.array([0.5, 0.0, 0.3, 0.0, 1.0, 0.0, 0.0, 0.0])
-    target = np.array([0.5, 0.0, 0.3, np.pi, 0.0, 0.0])
-    for flag in (False, True):
-        kernel.step(Q_HOME.copy(), np.zeros(7), np.array([0.02, 0.02, 0.0, 0.0]),
-                    np.zeros(10), reference, np.zeros(85), 0.04, target, 0.04, np.zeros(6),
-                    flag, flag, kernel.params(controller.params), *kernel.arrays)
     tree = ck.Tree.from_plant(controller._model.plant)
     X, axes, origins = ck.forward(np.zeros(9), *tree.arrays())
     ck.point_jacobian(X, axes, origins, tree.kind, tree.coordinate, tree.ancestor, 1,
