@@ -60,9 +60,10 @@ class ImpedanceParams:
     dynamics_period: float = 0.01
     # The loop as one compiled call (stations/compiled_impedance.py, numba): the same law
     # with its own kinematics, equal to round-off, not bit for bit; the station 1.3-1.5x
-    # faster in one process (README, "Simulation speed"). Off until issue 2's table and
-    # the priors' figures are measured with it.
-    compiled: bool = False
+    # faster in one process (README, "Simulation speed"). The default since session 39,
+    # once issue 2's table and the priors' figures came out the same with it seed by
+    # seed; false runs the loop in Python on Drake's kinematics.
+    compiled: bool = True
 
 
 class CartesianImpedanceController(LeafSystem):
