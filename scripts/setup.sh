@@ -41,15 +41,18 @@ plugin=plugins/lerobot_policy_force_smolvla
 want=$(cat pyproject.toml "$plugin/pyproject.toml" | sha256sum | cut -d' ' -f1)
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   # torch from PyPI is a CUDA build: the environment takes about 6.5 GB, and pip needs room
-  # for the wheels besides. Say so at once rather than fail minutes in with pip's OSError.
-  need_kb=$((10 * 1024 * 1024))
-  for dir in . "${TMPDIR:-/tmp}"; do
-    free_kb=$(df -Pk "$dir" | awk 'NR == 2 {print $4}')
-    if [ -n "$free_kb" ] && [ "$free_kb" -lt "$need_kb" ]; then
-      echo "setup: $((free_kb / 1024 / 1024)) GB free under $dir; installing needs about 10 GB" >&2
-      exit 1
-    fi
-  done
+  # for the wheels besides. Say so at once rather than fail minutes in with pip's OSError
+  # (a re-install over an environment that has torch already needs far less).
+  if ! .venv/bin/python -c 'import importlib.util, sys; sys.exit(importlib.util.find_spec("torch") is None)' 2>/dev/null; then
+    need_kb=$((10 * 1024 * 1024))
+    for dir in . "${TMPDIR:-/tmp}"; do
+      free_kb=$(df -Pk "$dir" | awk 'NR == 2 {print $4}')
+      if [ -n "$free_kb" ] && [ "$free_kb" -lt "$need_kb" ]; then
+        echo "setup: $((free_kb / 1024 / 1024)) GB free under $dir; installing needs about 10 GB" >&2
+        exit 1
+      fi
+    done
+  fi
   echo "setup: installing forcerft_drake[dev] into .venv (first time: several minutes)" >&2
   log=.venv/install.log
   if ! { .venv/bin/python -m pip install --upgrade pip &&

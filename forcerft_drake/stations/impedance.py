@@ -61,8 +61,9 @@ class ImpedanceParams:
     # The loop as one compiled call (stations/compiled_impedance.py, numba): the same law
     # with its own kinematics, equal to round-off, not bit for bit; the station 1.3-1.5x
     # faster in one process (README, "Simulation speed"). The default since session 39,
-    # once issue 2's table and the priors' figures came out the same with it seed by
-    # seed; false runs the loop in Python on Drake's kinematics.
+    # once issue 2's table came out the same with it seed by seed and the shipped priors'
+    # counts within one seed of the Python loop's; false runs the loop in Python on Drake's
+    # kinematics.
     compiled: bool = True
 
 
