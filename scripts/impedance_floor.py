@@ -1,6 +1,7 @@
 """How fast the station could run with its 2 ms impedance loop compiled (issue 14): the
-expert's plug-insertion episode with the loop as it is, against the same episode with the
-loop cut down to what any Python LeafSystem at the plant's rate must still do.
+expert's plug-insertion episode with the loop in Python (``station.impedance.compiled:
+false``), against the same episode with the loop cut down to what any Python LeafSystem at
+the plant's rate must still do.
 
     .venv/bin/python scripts/impedance_floor.py [--pairs 6] [--horizon 9.4] [--seed 0]
 
@@ -88,7 +89,7 @@ def main() -> int:
                         help="simulated s (the expert inserts at 9.5 s on seed 0)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--in-process", action="store_true",
-                        help="the loop as it is and compiled only, alternating in this one "
+                        help="the Python loop and the compiled one only, alternating in this one "
                         "process (no per-process cost of loading the compiled code)")
     parser.add_argument("--child", nargs=2, metavar=("MODE", "RECORDING"),
                         help=argparse.SUPPRESS)
@@ -104,7 +105,7 @@ def main() -> int:
                 print(f"  {mode:8s} wall {walls[mode][-1]:6.2f} s", flush=True)
         full, compiled = (statistics.median(walls[m]) for m in ("full", "compiled"))
         print(f"station, plug insertion, expert, seed {args.seed}, {args.horizon} s "
-              f"simulated, in one process, medians of {args.pairs}: the loop as it is "
+              f"simulated, in one process, medians of {args.pairs}: the Python loop "
               f"{full:.2f} s, compiled {compiled:.2f} s ({full / compiled:.2f}x)")
         return 0
 
@@ -137,7 +138,7 @@ def main() -> int:
                       flush=True)
     full, floor, compiled = (statistics.median(walls[m]) for m in modes)
     print(f"station, plug insertion, expert, seed {args.seed}, {args.horizon} s simulated, "
-          f"{reference['steps']} loop steps, medians of {args.pairs}: the loop as it is "
+          f"{reference['steps']} loop steps, medians of {args.pairs}: the Python loop "
           f"{full:.2f} s; cut down to its inputs and state {floor:.2f} s ({full / floor:.2f}x); "
           f"compiled (station.impedance.compiled) {compiled:.2f} s ({full / compiled:.2f}x)")
     return 0
