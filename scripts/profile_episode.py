@@ -26,8 +26,20 @@ How each row is measured:
 - **Drake framework and the rest**: the episode's wall time minus the rows above (event
   dispatch, cache, the visualizer's publishing, pybind11 crossings).
 
+With ``--perf`` a fourth run is sampled in place by Linux ``perf`` (the diagram's thread
+only, one sample per 5 ms of its CPU time, with DWARF call stacks): each sample is counted
+to the plant's step when its stack passes through ``MultibodyPlant::CalcStepUnrestricted``,
+to the Python systems' updates when it passes through the simulator's discrete updates (or
+the other unrestricted ones), to renders through the render engine, else to the rest of the
+simulator; the wall time the thread spent off the CPU (waiting for the decoding thread and
+the render threads) is the remainder. The replay above times the plant alone, its caches
+warm; in place, beside the Python systems and the decoding thread, the same steps cost
+more (session 40: 0.75 against 0.52 ms a step), so with ``--perf`` the last line gives the
+plant's share in place. Needs ``perf`` on the PATH and permission to sample this process
+(``kernel.perf_event_paranoid`` <= 1, or root).
+
 Usage: .venv/bin/python scripts/profile_episode.py SCENARIO [--seed N] [--controller K]
-           [--no-record] [--replay] [--json OUT.json]
+           [--no-record] [--replay] [--perf] [--json OUT.json]
 """
 
 import argparse
@@ -35,9 +47,14 @@ import cProfile
 import json
 import platform
 import pstats
+import re
+import shutil
+import signal
 import statistics
+import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -240,6 +257,60 @@ def replay_plant(scenario, seed: int, steps, torques, fingers, states):
     return wall, deviation
 
 
+PERF_PERIOD_NS = 5_000_000  # one sample per 5 ms of the diagram thread's CPU time
+# (row, a frame that puts a sample in it), first match wins; samples outside the simulator's
+# AdvanceTo and Initialize (building, the recorder's closing) are not the episode's.
+PERF_ROWS = (("plant discrete step", "MultibodyPlant<double>::CalcStepUnrestricted"),
+             ("camera rendering (the diagram thread's part)", "Render"),
+             ("Python systems' updates (compiled loop included)",
+              "Simulator<double>::HandleDiscreteUpdate"),
+             ("Python systems' updates (compiled loop included)",
+              "Simulator<double>::HandleUnrestrictedUpdate"),
+             ("the rest of the simulator", "Simulator<double>::"))
+
+
+def perf_rows(script: str) -> tuple[dict[str, float], int]:
+    """CPU seconds by PERF_ROWS from ``perf script`` output (samples separated by blank
+    lines, a header line, then one frame per line, innermost first), and the sample count."""
+    seconds: dict[str, float] = {}
+    count = 0
+    for sample in script.split("\n\n"):
+        lines = [line.strip() for line in sample.splitlines() if line.strip()]
+        if not lines:
+            continue
+        count += 1
+        frames = [re.sub(r"\+0x[0-9a-f]+$", "", line.split(" ", 1)[-1]) for line in lines]
+        for row, frame in PERF_ROWS:
+            if any(frame in f for f in frames):
+                seconds[row] = seconds.get(row, 0.0) + PERF_PERIOD_NS * 1e-9
+                break
+    return seconds, count
+
+
+def perf_run(scenario, seed: int, scratch: Path, record: bool, args):
+    """The episode once more under ``perf record`` (the diagram's thread); returns (its
+    result, the CPU seconds by PERF_ROWS, the number of samples)."""
+    data = scratch / "perf.data"
+    perf = subprocess.Popen(
+        ["perf", "record", "-q", "-e", "cpu-clock", "-c", str(PERF_PERIOD_NS),
+         "--call-graph", "dwarf,32768", "-t", str(threading.get_native_id()), "-o", str(data)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    time.sleep(0.5)  # perf attaches before the episode starts
+    if perf.poll() is not None:
+        sys.exit(f"profile_episode: perf record failed: {perf.stderr.read().decode().strip()}")
+    try:
+        result, _ = run_episode(scenario, seed, meshcat=meshcat(args),
+                                record_path=scratch / "c.mcap" if record else None)
+    finally:
+        perf.send_signal(signal.SIGINT)
+        perf.wait()
+    # --no-inline: resolving inlined frames runs addr2line per address (minutes, not s).
+    script = subprocess.run(["perf", "script", "--no-inline", "-F", "ip,sym", "-i", str(data)],
+                            capture_output=True, text=True, check=True).stdout
+    seconds, count = perf_rows(script)
+    return result, seconds, count
+
+
 def meshcat(args):
     if not args.replay:
         return None
@@ -256,8 +327,12 @@ def main() -> int:
     parser.add_argument("--no-record", action="store_true", help="no MCAP recorder")
     parser.add_argument("--replay", action="store_true", help="with the Meshcat visualizer "
                         "recording the replay, as `forcerft run` does")
+    parser.add_argument("--perf", action="store_true", help="also sample a fourth run in "
+                        "place with Linux perf, and give the plant's share in place")
     parser.add_argument("--json", type=Path, help="also write the table as JSON")
     args = parser.parse_args()
+    if args.perf and shutil.which("perf") is None:
+        sys.exit("profile_episode: --perf needs Linux perf on the PATH")
     torch.set_num_threads(1)
     overrides = {k: v for k, v in (("seed", args.seed), ("controller", args.controller))
                  if v is not None}
@@ -276,6 +351,7 @@ def main() -> int:
         profile.enable()
         profiled, _ = run_episode(scenario, seed, record_path=path, meshcat=meshcat(args))
         profile.disable()
+        sampled = perf_run(scenario, seed, Path(scratch), record, args) if args.perf else None
     steps = round(result.duration / scenario.station.time_step)
     times, torques, fingers, states, render_cost = record_plant_inputs(
         scenario, seed, result.duration, snapshots.times)
@@ -312,13 +388,35 @@ def main() -> int:
     print(f"the plant alone replayed the episode's {len(times) - 1} steps in 0.1 s windows "
           f"from its states; every window ended within {deviation:.1e} (m or rad) of them")
     share = rows["plant discrete step"] / wall
+    in_place = None
+    if sampled is not None:
+        perf_result, cpu_rows, samples = sampled
+        perf_wall = perf_result.wall_time
+        off_cpu = perf_wall - sum(cpu_rows.values())
+        print(f"replayed alone, the plant is {100 * share:.0f} % of the episode")
+        print(f"in place, sampled by perf (a fourth run, {perf_wall:.1f} s wall; the diagram "
+              f"thread's CPU, {samples} samples of {PERF_PERIOD_NS / 1e6:.0f} ms):")
+        for row in dict.fromkeys(r for r, _ in PERF_ROWS):
+            seconds = cpu_rows.get(row, 0.0)
+            print(f"  {row:<50}{seconds:>9.1f}{100 * seconds / perf_wall:>7.1f}%")
+        print(f"  {'off the CPU (waiting: decoding, render threads)':<50}{off_cpu:>9.1f}"
+              f"{100 * off_cpu / perf_wall:>7.1f}%")
+        plant_in_place = cpu_rows.get("plant discrete step", 0.0)
+        steps_sampled = max(1, round(perf_result.duration / scenario.station.time_step))
+        in_place = plant_in_place / perf_wall
+        print(f"  the plant's step in place: {1e3 * plant_in_place / steps_sampled:.2f} ms a "
+              f"step (replayed alone: {1e3 * plant_cost:.2f} ms)")
+        share = in_place
     print(f"plant share: {100 * share:.0f} %")
     if args.json:
         args.json.write_text(json.dumps({
             "scenario": scenario.name, "seed": seed, "controller": scenario.controller,
             "record": record, "duration_s": result.duration, "wall_s": wall, "cpu": cpu,
             "rows_s": rows, "plant_share": share, "cprofile_overhead": overhead,
-            "replay_deviation": deviation}, indent=2))
+            "replay_deviation": deviation,
+            "perf": None if sampled is None else {
+                "wall_s": sampled[0].wall_time, "cpu_rows_s": sampled[1],
+                "samples": sampled[2], "plant_share_in_place": in_place}}, indent=2))
     return 0
 
 
