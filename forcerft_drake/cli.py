@@ -233,7 +233,7 @@ def cmd_collect_demos(args) -> int:
     try:
         summary = collect_demos(scenario, args.episodes, Path(args.out), args.first_seed,
                                 args.max_attempts, progress, args.fixture_error,
-                                resume=args.resume)
+                                resume=args.resume, jobs=args.jobs)
     except KeyboardInterrupt:
         for bar in bars:
             bar.close()
@@ -629,6 +629,9 @@ def build_parser() -> argparse.ArgumentParser:
     demos.add_argument("--fixture-error", type=float, metavar="M",
                        help="the insertion expert's fixture perception error, m per axis "
                        "(1 sigma; default the task's 0.0025)")
+    demos.add_argument("--jobs", type=int, default=1,
+                       help="the scripted expert's episodes in this many worker processes, "
+                       "kept in seed order: the same dataset as one process (default 1)")
     demos.add_argument("--quiet", action="store_true", help="no progress bar")
     demos.set_defaults(func=cmd_collect_demos)
 

@@ -264,7 +264,8 @@ def _station_record(config) -> dict:
 
 def collect_demos(scenario, episodes: int | None, out: Path, first_seed: int | None = None,
                   max_attempts: int | None = None, progress=None,
-                  fixture_error: float | None = None, resume: bool = False) -> DemoCollection:
+                  fixture_error: float | None = None, resume: bool = False,
+                  jobs: int = 1) -> DemoCollection:
     """Record ``episodes`` successful demonstrations of ``scenario``'s task on its station
     (seeds first_seed, first_seed + 1, ...; default 50 from seed 0) into a new
     LeRobotDataset at ``out``: the scripted expert's, or a human's (``demonstrator``), whose
@@ -278,7 +279,12 @@ def collect_demos(scenario, episodes: int | None, out: Path, first_seed: int | N
 
     ``fixture_error`` (m, 1 sigma per axis) replaces the insertion expert's fixture
     perception error (issue 2: 2.5 mm) for the demonstrator only: the scenes of each seed
-    stay the same, and evaluations keep the task's own error (docs/prior.md)."""
+    stay the same, and evaluations keep the task's own error (docs/prior.md).
+
+    ``jobs`` > 1 runs the scripted expert's episodes in that many worker processes, on the
+    seeds in order; they are kept, saved and recorded in seed order, so the dataset and its
+    progress are those of one process (a simulated episode does not depend on the process
+    that runs it). A human demonstrates one episode at a time."""
     from forcerft_drake.scenario import scenario_task
 
     task = scenario_task(scenario)
@@ -298,6 +304,10 @@ def collect_demos(scenario, episodes: int | None, out: Path, first_seed: int | N
         raise ForceRFTError("demonstrations need the cameras (station.cameras: true)")
     if episodes is not None and episodes < 1:
         raise ForceRFTError("--episodes must be at least 1")
+    if jobs < 1:
+        raise ForceRFTError("--jobs must be at least 1")
+    if jobs > 1 and who != EXPERT:
+        raise ForceRFTError(f"--jobs: a human ({who}) demonstrates one episode at a time")
     out = Path(out)
     wanted = DemoCollection(
         task.name, task.instruction, episodes or DEFAULT_EPISODES, demonstrator=who,
@@ -333,7 +343,9 @@ def collect_demos(scenario, episodes: int | None, out: Path, first_seed: int | N
         check_station_devices(scenario)  # a wrong address: one line, nothing written
         device = open_operator_device(scenario.operator)
     try:
-        return _collect(scenario, task, summary, device, out, max_attempts, progress)
+        episodes = (_episodes_here(scenario, task, summary, device) if jobs == 1 else
+                    _episodes_in_workers(scenario, task, summary, max_attempts, jobs))
+        return _collect(task, summary, episodes, out, max_attempts, progress)
     finally:
         if device is not None and hasattr(device, "close"):
             device.close()
@@ -463,10 +475,66 @@ def _clear_empty_collection(out: Path) -> None:
     shutil.rmtree(out)
 
 
-def _collect(scenario, task, summary, device, out, max_attempts, progress):
+def _episodes_here(scenario, task, summary, device):
+    """(seed, result, frames) of the collection's next seeds, run in this process."""
+    while True:
+        seed = summary.next_seed
+        yield (seed, *record_episode(scenario, seed, task, device))
+
+
+def expert_episode(scenario, seed: int, fixture_error: float | None):
+    """A worker process's scripted demonstration: (result, frames) of ``seed``."""
+    from forcerft_drake.scenario import scenario_task
+
+    task = scenario_task(scenario)
+    if fixture_error is not None:
+        task.fixture_error = fixture_error
+    return record_episode(scenario, seed, task)
+
+
+def worker_pool(jobs: int):
+    """The demonstrations' worker processes. Spawned, not forked: this process has
+    lerobot's and torch's threads by now, and a fork copies their locks held."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
+
+
+def _episodes_in_workers(scenario, task, summary, max_attempts, jobs):
+    """(seed, result, frames) of the collection's next seeds in seed order, up to ``jobs``
+    of them running at once: never more than the demonstrations still wanted, so a
+    collection whose expert succeeds runs no episode it then throws away."""
+    from collections import deque
+
+    fixture_error = getattr(task, "fixture_error", None)
+    pool, pending, seed = worker_pool(jobs), deque(), summary.next_seed
+    finished = False
+    try:
+        while True:
+            wanted = summary.episodes_wanted - len(summary.seeds_kept)
+            while (len(pending) < min(jobs, wanted)
+                   and seed - summary.first_seed < max_attempts):
+                pending.append((seed, pool.submit(expert_episode, scenario, seed,
+                                                  fixture_error)))
+                seed += 1
+            if not pending:
+                finished = True
+                return
+            next_seed, future = pending.popleft()
+            yield (next_seed, *future.result())
+    finally:
+        # Interrupted, or the consumer done with episodes still running (the expert failed
+        # some): their results are not wanted, so their processes are ended, not awaited.
+        pool.shutdown(wait=finished, cancel_futures=True)
+        if not finished:
+            for process in list(getattr(pool, "_processes", {}).values()):
+                process.terminate()
+
+
+def _collect(task, summary, episodes, out, max_attempts, progress):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    config = scenario.station
     repo_id = f"forcerft/{task.name}_demos"
     start = time.perf_counter()
     dataset = None  # lerobot's writer: open from create to the first save, and during a save
@@ -476,7 +544,8 @@ def _collect(scenario, task, summary, device, out, max_attempts, progress):
         dataset = LeRobotDataset.create(
             repo_id, fps=round(F_MODEL), root=out,
             robot_type=ROBOT_TYPES[summary.station["kind"]],
-            features=dataset_features(config.camera_width, config.camera_height),
+            features=dataset_features(summary.station["camera_width"],
+                                      summary.station["camera_height"]),
             use_videos=True, video_backend="pyav")
     else:
         # Staged frames of an episode whose save never ran would be encoded into the next.
@@ -490,8 +559,7 @@ def _collect(scenario, task, summary, device, out, max_attempts, progress):
                     f"only {len(summary.seeds_kept)} of {summary.episodes_wanted} "
                     f"demonstrations succeeded in {max_attempts} attempts (kept in {out}; "
                     "--resume with a larger --max-attempts continues)")
-            seed = summary.next_seed
-            result, frames = record_episode(scenario, seed, task, device)
+            seed, result, frames = next(episodes)
             if result.success and frames:
                 with signals_held():
                     if dataset is None:
@@ -529,6 +597,7 @@ def _collect(scenario, task, summary, device, out, max_attempts, progress):
             if progress is not None:
                 progress(summary, result)
     finally:
+        episodes.close()
         if dataset is not None:
             dataset.finalize()
     return summary
