@@ -524,12 +524,20 @@ def _episodes_in_workers(scenario, task, summary, max_attempts, jobs):
             next_seed, future = pending.popleft()
             yield (next_seed, *future.result())
     finally:
-        # Interrupted, or the consumer done with episodes still running (the expert failed
-        # some): their results are not wanted, so their processes are ended, not awaited.
-        pool.shutdown(wait=finished, cancel_futures=True)
-        if not finished:
-            for process in list(getattr(pool, "_processes", {}).values()):
-                process.terminate()
+        end_pool(pool, wait=finished)
+
+
+def end_pool(pool, wait: bool) -> None:
+    """Shuts the demonstrations' pool down. Not ``wait``: interrupted, or the consumer
+    done (the generator closed at its yield, also after the last wanted episode) with
+    episodes perhaps still running, whose results are not wanted, so their processes are
+    ended, not awaited."""
+    # Taken before the shutdown: ProcessPoolExecutor.shutdown sets _processes to None.
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=wait, cancel_futures=True)
+    if not wait:
+        for process in processes:
+            process.terminate()
 
 
 def _collect(task, summary, episodes, out, max_attempts, progress):

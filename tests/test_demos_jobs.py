@@ -102,6 +102,29 @@ def test_jobs_need_the_scripted_expert(tmp_path):
     assert not (tmp_path / "d").exists()
 
 
+def test_a_closed_process_pool_ends_its_running_workers():
+    # The path of every parallel collection's end: the consumer closes the episodes'
+    # generator at its yield, and the pool is shut down without waiting.
+    import multiprocessing
+    import time
+    from concurrent.futures import ProcessPoolExecutor
+
+    pool = ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn"))
+    assert pool.submit(abs, -1).result(timeout=60) == 1  # a worker has started
+    futures = [pool.submit(time.sleep, 60) for _ in range(2)]
+    deadline = time.monotonic() + 60
+    while not all(future.running() for future in futures) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    processes = list(pool._processes.values())
+    assert len(processes) == 2
+    started = time.monotonic()
+    demos.end_pool(pool, wait=False)
+    for process in processes:
+        process.join(timeout=20)
+        assert not process.is_alive()
+    assert time.monotonic() - started < 20  # ended, not awaited
+
+
 @pytest.mark.slow
 def test_spawned_workers_record_the_expert_as_one_process(plug_demos, tmp_path):
     out = tmp_path / "two"
