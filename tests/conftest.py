@@ -1,4 +1,6 @@
+import importlib.util
 import os
+from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -15,6 +17,21 @@ def pytest_collection_modifyitems(config, items):
     """The long tests first (``runs_first``): the README's command runs the suite on two
     workers (``-n 2 --dist worksteal``), and one started last would run alone at the end."""
     items.sort(key=lambda item: item.get_closest_marker("runs_first") is None)
+
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+@pytest.fixture(scope="session")
+def script_module():
+    """``script_module(NAME)``: scripts/NAME.py imported as a module (the scripts are
+    programs, not a package)."""
+    def load(name: str):
+        spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+    return load
 
 
 @pytest.fixture(scope="session")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -11,15 +10,12 @@ import pytest
 
 from forcerft_drake.tasks import make_task
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "capture_radius.py"
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def capture():
-    spec = importlib.util.spec_from_file_location("capture_radius", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def capture(script_module):
+    return script_module("capture_radius")
 
 
 @pytest.mark.parametrize("task_name", ["plug_insertion", "ring_on_peg"])
@@ -79,7 +75,7 @@ def test_the_chamfer_captures_a_plug_arriving_beyond_the_straight_clearance(capt
     init = capture.with_fixed_error("plug_insertion", task.sample_initial_state(seed), 0.0018,
                                     capture.error_direction(seed), exact_grasp=True,
                                     exact_yaw=True)
-    scenario = load_scenario(SCRIPT.parents[1] / "diagrams" / "plug_insertion.yaml")
+    scenario = load_scenario(ROOT / "diagrams" / "plug_insertion.yaml")
     result = capture.run_one(task, init, "nominal", scenario, full=False)
     assert max(abs(v) for v in result["arrival_offset_xy"]) > 0.0012
     assert result["success"], result["outcome"]

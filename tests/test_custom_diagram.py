@@ -1,7 +1,6 @@
 """The Python API example (scripts/custom_diagram.py): a user's own Operator subclass
 behind the HumanArbiter (R11), tested alone on constant inputs, and the whole script."""
 
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -15,17 +14,11 @@ from pydrake.systems.primitives import ConstantVectorSource
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "custom_diagram.py"
 
 
-def _example():
-    spec = importlib.util.spec_from_file_location("custom_diagram", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_the_example_operator_alone_takes_over_in_its_window_only():
+def test_the_example_operator_alone_takes_over_in_its_window_only(script_module):
     s = np.r_[0.5, 0.0, 0.2, np.pi, 0.0, 0.0, 0.04]
     builder = DiagramBuilder()
-    operator = builder.AddSystem(_example().LiftOperator(s, start=0.5, stop=1.0, lift=0.02))
+    example = script_module("custom_diagram")
+    operator = builder.AddSystem(example.LiftOperator(s, start=0.5, stop=1.0, lift=0.02))
     for name, value in (("tcp_state", s), ("wrench", np.zeros(6))):
         source = builder.AddSystem(ConstantVectorSource(value))
         builder.Connect(source.get_output_port(), operator.GetInputPort(name))

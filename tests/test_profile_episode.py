@@ -2,20 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
-
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "profile_episode.py"
 
 
 @pytest.fixture(scope="module")
-def profile():
-    spec = importlib.util.spec_from_file_location("profile_episode", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def profile(script_module):
+    return script_module("profile_episode")
 
 
 def _sample(*frames: str) -> str:
