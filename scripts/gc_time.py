@@ -28,8 +28,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--freeze", action="store_true",
                         help="gc.freeze() after the heavy imports")
-    parser.add_argument("-m", dest="module", required=True, help="the module to run")
-    args, rest = parser.parse_known_args()
+    parser.add_argument("-m", dest="module", required=True,
+                        help="the module to run; what follows it is the module's")
+    # As python's own -m: the rest of the line is the module's (pytest has its own -m).
+    split = sys.argv.index("-m") + 2 if "-m" in sys.argv else len(sys.argv)
+    args, rest = parser.parse_args(sys.argv[1:split]), sys.argv[split:]
 
     started = time.perf_counter()
     counts, seconds, begun = [0, 0, 0], [0.0, 0.0, 0.0], [0.0]
