@@ -106,6 +106,7 @@ def test_a_closed_process_pool_ends_its_running_workers():
     # The path of every parallel collection's end: the consumer closes the episodes'
     # generator at its yield, and the pool is shut down without waiting.
     import multiprocessing
+    import multiprocessing.connection
     import time
     from concurrent.futures import ProcessPoolExecutor
 
@@ -119,10 +120,12 @@ def test_a_closed_process_pool_ends_its_running_workers():
     assert len(processes) == 2
     started = time.monotonic()
     demos.end_pool(pool, wait=False)
-    for process in processes:
-        process.join(timeout=20)
-        assert not process.is_alive()
-    assert time.monotonic() - started < 20  # ended, not awaited
+    # A child's sentinel, not is_alive(): within the suite something else may reap the
+    # child first, and is_alive() then reads a reaped child as running.
+    sentinels = {process.sentinel for process in processes}
+    while sentinels and time.monotonic() - started < 20:  # ended, not awaited
+        sentinels -= set(multiprocessing.connection.wait(list(sentinels), timeout=1))
+    assert not sentinels
 
 
 @pytest.mark.slow
