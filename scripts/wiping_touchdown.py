@@ -8,6 +8,9 @@ each: the felt's start and its position at the first decision pressing with f_z 
 expert's touch threshold), in mm from the first waypoint of ``expert.sweep_start: corner``
 (the ink region's -x end of its -y line, which every corner demonstration touches), and
 their median. The felt's position comes from the measured TCP and the episode's true grasp.
+Then, over the record's last ``--tail`` seconds (docs/prior.md "Session 43"): how far the felt
+moved, the median wrist force along the tool and how far the accepted command led the TCP
+sideways, the figures of a stall in stiction (the press against the spring's lead).
 """
 
 from __future__ import annotations
@@ -26,11 +29,25 @@ from forcerft_drake.tasks.wiping_sweeps import sweep_lines
 TOUCH_FORCE = 3.0  # N, SweepingController's touch threshold
 
 
+def tail(decisions, seconds: float) -> str:
+    """The stall figures of the record's last ``seconds``."""
+    end = decisions[-1]["t_feedback"]
+    last = [d for d in decisions if d["t_feedback"] >= end - seconds]
+    s = np.array([d["s"][:3] for d in last])
+    lead = np.array([d["accepted"][:2] for d in last]) - s[:, :2]
+    moved = 1000 * np.linalg.norm(s[-1, :2] - s[0, :2])
+    fz = np.median([d["w"][2] for d in last])
+    return (f"last {seconds:.0f} s: moved {moved:5.1f} mm, f_z {fz:4.1f} N, lead "
+            f"{1000 * np.median(np.linalg.norm(lead, axis=1)):4.1f} mm")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("records", type=Path)
     parser.add_argument("--ink-region", type=float, nargs=2, default=[0.08, 0.12],
                         metavar=("X", "Y"), help="scene.ink_region of the episodes (m)")
+    parser.add_argument("--tail", type=float, default=60.0,
+                        help="seconds at the record's end for the stall figures")
     args = parser.parse_args()
     task = make_task("wiping")
     task.ink_region = tuple(args.ink_region)
@@ -54,7 +71,7 @@ def main() -> int:
         off = 1000 * (grasp.felt_from_tcp(np.asarray(touch["s"]))[:2] - corner)
         distances.append(float(np.hypot(*off)))
         print(f"{line}; touches at {touch['t_feedback']:5.1f} s, x {off[0]:+5.0f} y "
-              f"{off[1]:+5.0f} mm from it ({distances[-1]:3.0f} mm)")
+              f"{off[1]:+5.0f} mm from it ({distances[-1]:3.0f} mm); {tail(decisions, args.tail)}")
     if distances:
         print(f"touch-down from the corner: median {statistics.median(distances):.0f} mm "
               f"({min(distances):.0f}-{max(distances):.0f}) over {len(distances)} records")
