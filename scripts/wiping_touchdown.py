@@ -10,7 +10,9 @@ expert's touch threshold), in mm from the first waypoint of ``expert.sweep_start
 their median. The felt's position comes from the measured TCP and the episode's true grasp.
 Then, over the record's last ``--tail`` seconds (docs/prior.md "Session 43"): how far the felt
 moved, the median wrist force along the tool and how far the accepted command led the TCP
-sideways, the figures of a stall in stiction (the press against the spring's lead).
+sideways, the figures of a stall in stiction (the press against the spring's lead), and
+where the felt ended, in mm from the corner (the sweep lines run from x = 0 to the region's
+length plus twice the overrun).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from forcerft_drake.tasks.wiping_sweeps import sweep_lines
 TOUCH_FORCE = 3.0  # N, SweepingController's touch threshold
 
 
-def tail(decisions, seconds: float) -> str:
+def tail(decisions, seconds: float, grasp, corner) -> str:
     """The stall figures of the record's last ``seconds``."""
     end = decisions[-1]["t_feedback"]
     last = [d for d in decisions if d["t_feedback"] >= end - seconds]
@@ -37,8 +39,10 @@ def tail(decisions, seconds: float) -> str:
     lead = np.array([d["accepted"][:2] for d in last]) - s[:, :2]
     moved = 1000 * np.linalg.norm(s[-1, :2] - s[0, :2])
     fz = np.median([d["w"][2] for d in last])
+    end_xy = 1000 * (grasp.felt_from_tcp(np.asarray(last[-1]["s"]))[:2] - corner)
     return (f"last {seconds:.0f} s: moved {moved:5.1f} mm, f_z {fz:4.1f} N, lead "
-            f"{1000 * np.median(np.linalg.norm(lead, axis=1)):4.1f} mm")
+            f"{1000 * np.median(np.linalg.norm(lead, axis=1)):4.1f} mm; ends at x "
+            f"{end_xy[0]:+4.0f} y {end_xy[1]:+4.0f} mm")
 
 
 def main() -> int:
@@ -60,6 +64,11 @@ def main() -> int:
         init = task.sample_initial_state(seed)
         grasp = EraserGrasp(init.params["grasp"])
         corner = sweep_lines(init.params["board"][:2], np.asarray(args.ink_region) / 2)[0][0]
+        if not distances and path == paths[0]:
+            lines = [1000 * (np.r_[a, b] - np.r_[corner, corner]) for a, b in
+                     sweep_lines(init.params["board"][:2], np.asarray(args.ink_region) / 2)]
+            print(f"sweep lines, mm from the corner: x {lines[0][0]:.0f} to {lines[0][2]:.0f}"
+                  f", y {', '.join(f'{line[1]:.0f}' for line in lines)}")
         decisions = read_episode(path).decisions
         start = grasp.felt_from_tcp(np.asarray(decisions[0]["s"]))[:2]
         touch = next((d for d in decisions if d["w"][2] > TOUCH_FORCE), None)
@@ -71,7 +80,8 @@ def main() -> int:
         off = 1000 * (grasp.felt_from_tcp(np.asarray(touch["s"]))[:2] - corner)
         distances.append(float(np.hypot(*off)))
         print(f"{line}; touches at {touch['t_feedback']:5.1f} s, x {off[0]:+5.0f} y "
-              f"{off[1]:+5.0f} mm from it ({distances[-1]:3.0f} mm); {tail(decisions, args.tail)}")
+              f"{off[1]:+5.0f} mm from it ({distances[-1]:3.0f} mm); "
+              f"{tail(decisions, args.tail, grasp, corner)}")
     if distances:
         print(f"touch-down from the corner: median {statistics.median(distances):.0f} mm "
               f"({min(distances):.0f}-{max(distances):.0f}) over {len(distances)} records")
