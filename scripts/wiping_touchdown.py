@@ -63,12 +63,12 @@ def main() -> int:
         seed = int(path.stem.split("_")[1])
         init = task.sample_initial_state(seed)
         grasp = EraserGrasp(init.params["grasp"])
-        corner = sweep_lines(init.params["board"][:2], np.asarray(args.ink_region) / 2)[0][0]
-        if not distances and path == paths[0]:
-            lines = [1000 * (np.r_[a, b] - np.r_[corner, corner]) for a, b in
-                     sweep_lines(init.params["board"][:2], np.asarray(args.ink_region) / 2)]
-            print(f"sweep lines, mm from the corner: x {lines[0][0]:.0f} to {lines[0][2]:.0f}"
-                  f", y {', '.join(f'{line[1]:.0f}' for line in lines)}")
+        lines = sweep_lines(init.params["board"][:2], np.asarray(args.ink_region) / 2)
+        corner = lines[0][0]
+        if path == paths[0]:  # the same for every seed, relative to the corner
+            ys = ", ".join(f"{1000 * (a[1] - corner[1]):.0f}" for a, _ in lines)
+            print(f"sweep lines, mm from the corner: x 0 to "
+                  f"{1000 * (lines[0][1][0] - corner[0]):.0f}, y {ys}")
         decisions = read_episode(path).decisions
         start = grasp.felt_from_tcp(np.asarray(decisions[0]["s"]))[:2]
         touch = next((d for d in decisions if d["w"][2] > TOUCH_FORCE), None)
