@@ -311,7 +311,8 @@ def cmd_train_prior(args) -> int:
                        recovery_weight=args.recovery_weight,
                        recovery_seconds=args.recovery_seconds,
                        final_weight=args.final_weight, final_seconds=args.final_seconds,
-                       approach_weight=args.approach_weight)
+                       approach_weight=args.approach_weight,
+                       correction_weight=args.correction_weight)
     if args.steps < 1:
         raise ForceRFTError("--steps must be at least 1")
     if args.recovery_weight <= 0 or args.recovery_seconds <= 0:
@@ -320,6 +321,8 @@ def cmd_train_prior(args) -> int:
         raise ForceRFTError("--final-weight and --final-seconds must be > 0")
     if args.approach_weight <= 0:
         raise ForceRFTError("--approach-weight must be > 0")
+    if args.correction_weight <= 0:
+        raise ForceRFTError("--correction-weight must be > 0")
     summary = train_prior(Path(args.dataset), Path(args.out), config, resume=args.resume,
                           progress=not args.quiet,
                           log=lambda message: print(message, file=sys.stderr))
@@ -703,6 +706,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="draw the chunks that start at or before their demonstration's "
                        "first contact (f_z > 2 N: the approach to where it touches) K times "
                        "as often (default 1: R7's uniform draw)")
+    train.add_argument("--correction-weight", type=float, default=1.0, metavar="K",
+                       help="draw the chunks that start in a collect-corrections dataset's "
+                       "takeover episodes (the operator correcting the prior) K times as "
+                       "often (default 1: R7's uniform draw)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(func=cmd_train_prior)
 

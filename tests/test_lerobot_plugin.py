@@ -30,11 +30,13 @@ from safetensors.torch import load_file
 from test_init_from import _perturbed
 
 from forcerft_drake.actions import relative, wrap_angle
+from forcerft_drake.corrections import CORRECTIONS_SUMMARY
 from forcerft_drake.demos import DEMO_SUMMARY
 from forcerft_drake.prior.backbone import REPO_ROOT
 from forcerft_drake.prior.configuration_force_smolvla import ForceSmolVLAConfig
 from forcerft_drake.prior.demo_data import (
     ACTION_KEY,
+    CORRECTIONS_SUMMARY_FILE,
     DEMO_SUMMARY_FILE,
     IMAGE_KEYS,
     STATE_KEY,
@@ -276,3 +278,4 @@ def test_lerobot_train_writes_the_checkpoint_train_prior_writes(plug_demos, smol
 
 def test_demo_summary_name_is_the_writers():
     assert DEMO_SUMMARY_FILE == DEMO_SUMMARY
+    assert CORRECTIONS_SUMMARY_FILE == CORRECTIONS_SUMMARY

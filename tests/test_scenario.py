@@ -167,6 +167,8 @@ def test_online_runs_from_a_scenario(monkeypatch, tmp_path):
      "--final-weight and --final-seconds must be > 0"),
     (["train-prior", "--dataset", "X", "--out", "X", "--approach-weight", "0"],
      "--approach-weight must be > 0"),
+    (["train-prior", "--dataset", "X", "--out", "X", "--correction-weight", "-2"],
+     "--correction-weight must be > 0"),
 ])
 def test_online_and_demos_refuse_bad_input_in_one_line(tmp_path, capsys, argv, message):
     argv = [str(tmp_path / a) if a == "X" else a for a in argv]

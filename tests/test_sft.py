@@ -10,7 +10,12 @@ from safetensors.torch import load_file
 
 import forcerft_drake.prior.sft as sft
 from forcerft_drake.errors import ForceRFTError
-from forcerft_drake.prior.demo_data import STATS_FILE, DemoChunks, PriorStats
+from forcerft_drake.prior.demo_data import (
+    STATS_FILE,
+    DemoChunks,
+    PriorStats,
+    first_correction_episode,
+)
 from forcerft_drake.prior.sft import SFTConfig, learning_rate, train_prior
 
 
@@ -58,6 +63,29 @@ def test_the_finish_and_the_approach_are_chunk_starts_around_the_contacts():
     p = sft.start_weights(chunks, SFTConfig(approach_weight=3.0))
     assert p[chunks.approaching()] == pytest.approx(3 * p[~chunks.approaching()].max())
     assert sft.start_weights(chunks, SFTConfig()) is None  # R7's uniform draw
+
+
+def test_the_corrections_are_the_starts_of_the_takeover_episodes(tmp_path):
+    """train-prior --correction-weight (a deviation from R7's uniform draw, docs/prior.md
+    "Session 44"): the starts of a collect-corrections dataset's episodes from its first
+    takeover on, read from forcerft_corrections.json; a dataset without takeovers is refused."""
+    chunks = DemoChunks.__new__(DemoChunks)
+    chunks.episode = np.array([0] * 4 + [1] * 3 + [2] * 3)
+    chunks.imitable = np.ones(len(chunks.episode), dtype=bool)
+    chunks.imitable[8] = False
+    chunks.starts = np.flatnonzero(chunks.imitable)
+    (tmp_path / "forcerft_corrections.json").write_text('{"demo_episodes": 2}')
+    first = first_correction_episode(tmp_path)
+    assert first == 2 and first_correction_episode(tmp_path / "nothing") is None
+    assert set(chunks.starts[chunks.correcting(first)].tolist()) == {7, 9}
+    p = sft.start_weights(chunks, SFTConfig(correction_weight=4.0), first)
+    assert p[chunks.correcting(first)] == pytest.approx([4 / 15] * 2)
+    assert p.sum() == pytest.approx(1.0)
+    with pytest.raises(ForceRFTError, match="no takeover episode"):
+        sft.start_weights(chunks, SFTConfig(correction_weight=4.0), None)
+    (tmp_path / "forcerft_corrections.json").write_text("{}")
+    with pytest.raises(ForceRFTError, match="not a collect-corrections progress file"):
+        first_correction_episode(tmp_path)
 
 
 def test_r7_interrupted_training_resumes_to_the_same_weights(plug_demos, tmp_path,
@@ -125,6 +153,6 @@ def test_train_prior_flags_default_to_the_sft_config():
     args = build_parser().parse_args(["train-prior", "--dataset", "D", "--out", "O"])
     c = SFTConfig()
     for flag in ("steps", "seed", "recovery_weight", "recovery_seconds", "final_weight",
-                 "final_seconds", "approach_weight", "gate_lr", "init_from"):
+                 "final_seconds", "approach_weight", "correction_weight", "gate_lr", "init_from"):
         assert getattr(args, flag) == getattr(c, flag), flag
     assert args.freeze_vision == c.freeze_vision_encoder

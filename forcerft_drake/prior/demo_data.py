@@ -144,6 +144,8 @@ def open_demos(path: str | Path):
 FINISH_CONTACT_FORCE = 2.0
 
 DEMO_SUMMARY_FILE = "forcerft_demos.json"  # = demos.DEMO_SUMMARY (a test keeps them equal)
+# = corrections.CORRECTIONS_SUMMARY (a test keeps them equal)
+CORRECTIONS_SUMMARY_FILE = "forcerft_corrections.json"
 
 
 def dataset_task(path: str | Path) -> str:
@@ -155,6 +157,19 @@ def dataset_task(path: str | Path) -> str:
     if summary.is_file():
         task = json.loads(summary.read_text()).get("task", task)
     return task
+
+
+def first_correction_episode(path: str | Path) -> int | None:
+    """The index of a collect-corrections dataset's first takeover episode (the expert's
+    demonstrations come before it), or None for a dataset without corrections."""
+    summary = Path(path) / CORRECTIONS_SUMMARY_FILE
+    if not summary.is_file():
+        return None
+    try:
+        return int(json.loads(summary.read_text())["demo_episodes"])
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise ForceRFTError(f"{summary}: not a collect-corrections progress file "
+                            f"({error})") from None
 
 
 def dataset_statistics(path: str | Path) -> PriorStats:
@@ -234,6 +249,13 @@ class DemoChunks:
             if len(touching):
                 first[rows] = touching[0]
         return self.starts <= first[self.starts]
+
+    def correcting(self, first_episode: int | None) -> np.ndarray:
+        """Of ``starts``, those of the episodes from ``first_episode`` on: a collect-corrections
+        dataset's takeovers (none where ``first_episode`` is None)."""
+        if first_episode is None:
+            return np.zeros(len(self.starts), dtype=bool)
+        return self.episode[self.starts] >= first_episode
 
     def _decode(self, dataset, key: str) -> torch.Tensor:
         """Every frame of ``key``, in table order. Each video file is decoded once from the

@@ -22,7 +22,13 @@ import torch
 from forcerft_drake.errors import ForceRFTError
 from forcerft_drake.outputs import CHECKPOINTS, publish_checkpoint, start_or_resume
 from forcerft_drake.prior.backbone import TINY_BACKBONE
-from forcerft_drake.prior.demo_data import DemoChunks, PriorStats, dataset_task, open_demos
+from forcerft_drake.prior.demo_data import (
+    DemoChunks,
+    PriorStats,
+    dataset_task,
+    first_correction_episode,
+    open_demos,
+)
 
 TRAINING_DIR = CHECKPOINTS
 STATE_FILE = "training_state.pt"
@@ -65,21 +71,31 @@ class SFTConfig:
     # approaching: the approach to where it touches, a fifth of the sweeps' frames; docs/prior.md
     # "Session 37") are drawn approach_weight times as often; the same kind of deviation.
     approach_weight: float = 1.0
+    # Chunks that start in a collect-corrections dataset's takeover episodes (DemoChunks.
+    # correcting: the operator acting from the prior's own states, docs/prior.md "Session
+    # 44") are drawn correction_weight times as often; the same kind of deviation. The
+    # other weights multiply with it where they apply.
+    correction_weight: float = 1.0
 
 
 # Settings added after the first checkpoints were written: what those runs used.
 _OLDER_RUNS = {"init_from": None, "backbone": TINY_BACKBONE, "freeze_vision_encoder": False,
                "gate_lr": None, "recovery_weight": 1.0, "recovery_seconds": 2.0,
-               "final_weight": 1.0, "final_seconds": 1.0, "approach_weight": 1.0}
+               "final_weight": 1.0, "final_seconds": 1.0, "approach_weight": 1.0,
+               "correction_weight": 1.0}
 
 
-def start_weights(demos: DemoChunks, config: SFTConfig) -> np.ndarray | None:
+_WEIGHTS = ("recovery_weight", "final_weight", "approach_weight", "correction_weight")
+
+
+def start_weights(demos: DemoChunks, config: SFTConfig,
+                  first_correction: int | None = None) -> np.ndarray | None:
     """The probability of each of ``demos.starts`` being drawn, or None for R7's uniform
-    draw."""
-    if (config.recovery_weight, config.final_weight, config.approach_weight) == (1.0,) * 3:
+    draw. ``first_correction``: the first takeover episode of a collect-corrections dataset
+    (demo_data.first_correction_episode)."""
+    if all(getattr(config, name) == 1.0 for name in _WEIGHTS):
         return None
-    for name in ("recovery_weight", "recovery_seconds", "final_weight", "final_seconds",
-                 "approach_weight"):
+    for name in (*_WEIGHTS, "recovery_seconds", "final_seconds"):
         if getattr(config, name) <= 0:
             raise ForceRFTError(f"--{name.replace('_', '-')} must be > 0, got "
                                 f"{getattr(config, name):g}")
@@ -94,6 +110,12 @@ def start_weights(demos: DemoChunks, config: SFTConfig) -> np.ndarray | None:
         weights[demos.finishing(config.final_seconds)] *= config.final_weight
     if config.approach_weight != 1.0:
         weights[demos.approaching()] *= config.approach_weight
+    if config.correction_weight != 1.0:
+        correcting = demos.correcting(first_correction)
+        if not correcting.any():
+            raise ForceRFTError("--correction-weight: the dataset holds no takeover episode "
+                                "(it is not a collect-corrections dataset with corrections)")
+        weights[correcting] *= config.correction_weight
     return weights / weights.sum()
 
 
@@ -168,7 +190,8 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
     out = Path(out)
     checkpoint = start_or_resume(out, FINAL_MARKER, STATE_FILE, resume, "a trained prior")
     demos = DemoChunks(open_demos(dataset_dir))
-    weights = start_weights(demos, config)
+    first_correction = first_correction_episode(dataset_dir)
+    weights = start_weights(demos, config, first_correction)
     task = dataset_task(dataset_dir)
     torch.manual_seed(config.seed)
     sampler = np.random.default_rng(config.seed)
@@ -244,6 +267,7 @@ def train_prior(dataset_dir: Path, out: Path, config: SFTConfig, resume: bool = 
                "recovering_starts": int(demos.recovering(config.recovery_seconds).sum()),
                "finishing_starts": int(demos.finishing(config.final_seconds).sum()),
                "approaching_starts": int(demos.approaching().sum()),
+               "correcting_starts": int(demos.correcting(first_correction).sum()),
                "final_loss_mean_last_500": float(np.mean(losses[-500:])),
                "update_time_median_s": float(np.median(step_times)) if step_times else None,
                "updates_this_run": len(step_times),
