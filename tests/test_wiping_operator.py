@@ -163,3 +163,51 @@ def test_r20_detector_verdict(clean, touch, lift, move, expected):
                        [[bx - 0.1, by + 0.15, bz]])[0]
         board[int(round(v)), int(round(u))] = (46, 53, 116)
     assert _verdict(board, touch, lift, move) == expected
+
+
+def test_a_sweeps_expert_s_operator_corrects_along_the_sweep_lines():
+    """With the ink region's sweep lines (the scenario's expert sweeps: docs/prior.md,
+    "Session 44") a takeover lifts, comes down at the line end nearest the felt and slides
+    pressed along the lines in the expert's boustrophedon order (wiping_passes.sweep_route),
+    not back and forth along a stroke. Closed on a kinematic felt that follows the command
+    and a board that pushes back at 2000 N/m."""
+    from forcerft_drake.tasks.wiping_passes import sweep_route
+    from forcerft_drake.tasks.wiping_sweeps import sweep_lines
+
+    lines = sweep_lines(INIT.params["board"][:2], np.array([0.08, 0.12]) / 2)
+    cells = sum(len(s) for s in INIT.params["strokes"])
+    start_xy = lines[-1][1] + [0.01, 0.02]  # beyond the +x end of the last line
+    operator = WipingOperator(_tcp(0.0), GRASP, INIT.params["strokes"], REST_Z, 0.0,
+                              lines=lines)
+    context = operator.CreateDefaultContext()
+    operator.GetInputPort("ink").FixValue(context, np.ones(cells))
+    memory = np.zeros(len(context.get_discrete_state(0).value()))[-19:]
+    felt = np.r_[start_xy, REST_Z]
+    target, in_control, pressed = None, False, []
+    for k in range(int(40.0 / operator.period)):
+        t = k * operator.period
+        s = np.r_[GRASP.tcp_for(felt, 0.0), 0.0]
+        w = np.zeros(6)
+        w[2] = 2000.0 * max(0.0, REST_Z - felt[2]) + (5.0 if felt[2] <= REST_Z else 0.0)
+        in_control, command = operator.decide(context, t, s, w, in_control,
+                                              s if target is None else target, memory)
+        target = command
+        if in_control:
+            felt = GRASP.felt_from_tcp(command)
+            felt[2] = max(felt[2], REST_Z - 0.01)
+            if felt[2] <= REST_Z:
+                pressed.append(felt[:2].copy())
+    assert len(pressed) > 50
+    route = sweep_route(lines, start_xy)
+    assert np.allclose(route[0], lines[-1][1])  # the nearest line, from its nearer end
+    # The first pressed point is the route's start; the felt then reaches its waypoints in
+    # order, every pressed point on a line or on a crossing between two.
+    assert np.linalg.norm(pressed[0] - route[0]) < 0.005
+    reached = [min(range(len(pressed)), key=lambda i: np.linalg.norm(pressed[i] - p))
+               for p in route[:4]]
+    assert reached == sorted(reached)
+    assert all(np.linalg.norm(pressed[i] - p) < 0.01
+               for i, p in zip(reached, route[:4], strict=True))
+    ys = [y for _, (_, y) in lines]
+    assert min(ys) - 0.005 <= min(p[1] for p in pressed) and \
+        max(p[1] for p in pressed) <= max(ys) + 0.005

@@ -21,7 +21,7 @@ from forcerft_drake.tasks.whiteboard import CELL, WhiteboardMarks, remove_wiped_
 from forcerft_drake.tasks.wiping_detector import WipingDetector
 from forcerft_drake.tasks.wiping_operator import WipingOperator
 from forcerft_drake.tasks.wiping_passes import slide_toward, stroke_span
-from forcerft_drake.tasks.wiping_sweeps import SweepingController
+from forcerft_drake.tasks.wiping_sweeps import SweepingController, sweep_lines
 
 GRASP_DEPTH = 0.015  # m the eraser top stands above the TCP
 NOMINAL_BOARD_HEIGHT = 0.0125  # m, centre of the board-height distribution
@@ -165,9 +165,13 @@ class Wiping(Task):
                     and state["tcp_speed"] < STOPPED_SPEED)
 
     def make_operator(self, init: InitialState):
+        # Corrections of a prior trained on sweeps sweep too (wiping_operator's doc).
+        lines = (sweep_lines(init.params["board"][:2], np.asarray(self.ink_region) / 2)
+                 if self.wipe == "sweeps" else None)
         return WipingOperator(np.r_[init.tcp_pose, init.gripper_command],
                               EraserGrasp(init.params["grasp"]), init.params["strokes"],
-                              init.params["board"][2] + ERASER[2] / 2, init.tcp_pose[5])
+                              init.params["board"][2] + ERASER[2] / 2, init.tcp_pose[5],
+                              lines=lines)
 
     def make_detector(self, init: InitialState, image_size=(128, 128)):
         return WipingDetector(init, image_size)

@@ -23,6 +23,12 @@ with the most ink left, touch down, wipe back and forth along it pressing
 ``target_force`` (regulated from the wrist force), and lift again when it is clean. It
 releases then, if ink is left elsewhere, or after ``max_duration`` s. When no ink is left
 it lifts the eraser ``hover`` above the board and holds still until the episode ends.
+
+Given the ink region's sweep lines (``lines``; the scenario's expert sweeps them, ``expert.wipe:
+sweeps``), it corrects the way those demonstrations wipe instead: it comes down on the line
+and end nearest the felt and sweeps the lines boustrophedon from there, pressed, reversing
+at the end of a cycle while ink is left. A prior trained on sweeps and corrected by stroke
+wiping sees two policies for the same states (docs/prior.md, "Session 44").
 """
 
 from __future__ import annotations
@@ -32,12 +38,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from forcerft_drake.systems.operator_base import Operator
-from forcerft_drake.tasks.wiping_passes import slide_toward, stroke_span
+from forcerft_drake.tasks.wiping_passes import slide_toward, stroke_span, sweep_route
 
-# Memory slots.
+# Memory slots. Sweeping, LEG is the index of the route's next waypoint, PASSES the cycles
+# done and ROUTE_X, ROUTE_Y where the felt was at the takeover (the route is a function of it).
 (BEST, T_PROGRESS, FORCE_SINCE, CLEAN_SINCE, T_TAKEOVER, T_RELEASE, TAKEOVERS, CORRECTIONS,
- CAUSE, STROKE, PHASE, Z, LEG, PASSES, X, Y, LAST_Z) = range(17)
-MEMORY_SIZE = 17
+ CAUSE, STROKE, PHASE, Z, LEG, PASSES, X, Y, LAST_Z, ROUTE_X, ROUTE_Y) = range(19)
+MEMORY_SIZE = 19
 CAUSES = {0: "none", 1: "force", 2: "stall", 3: "finish", 4: "approach"}
 LIFT, TOUCH, WIPE, RISE, HOLD = range(5)
 
@@ -71,17 +78,31 @@ class WipingOperator(Operator):
     """Extra input ``ink`` (privileged: the remaining ink of every cell)."""
 
     def __init__(self, initial_command, grasp, strokes, board_z: float, yaw: float,
-                 params: WipingOperatorParams = WipingOperatorParams()):
+                 params: WipingOperatorParams = WipingOperatorParams(), lines=None):
         """``grasp`` an EraserGrasp; ``board_z`` the height of the eraser's centre when it
-        rests on the board; heights below are of the centre relative to that."""
+        rests on the board; heights below are of the centre relative to that. ``lines``: the
+        sweep lines (wiping_sweeps.sweep_lines) to correct along, or None for strokes."""
         super().__init__(initial_command, memory_size=MEMORY_SIZE)
         self.strokes = [np.asarray(stroke, float) for stroke in strokes]
         self._ink = self.DeclareVectorInputPort("ink", sum(len(s) for s in self.strokes))
         self._offsets = np.cumsum([0] + [len(s) for s in self.strokes])
         self.grasp, self.board_z, self.yaw, self.params = grasp, board_z, yaw, params
+        self.lines = None if lines is None else [(np.asarray(a, float), np.asarray(b, float))
+                                                 for a, b in lines]
 
     def _span(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         return stroke_span(self.strokes[k], self.params.stroke_margin)
+
+    def _route(self, memory) -> list[np.ndarray]:
+        """The sweep's waypoints this cycle: reversed after every cycle, as the expert's."""
+        route = sweep_route(self.lines, memory[[ROUTE_X, ROUTE_Y]])
+        return route[::-1] if int(memory[PASSES]) % 2 else route
+
+    def _start(self, memory) -> np.ndarray:
+        """Where the correction comes down: the sweep's first waypoint or the stroke's."""
+        if self.lines is not None:
+            return self._route(memory)[0]
+        return self._span(int(memory[STROKE]))[0]
 
     def _stroke_ink(self, ink, k: int) -> np.ndarray:
         return ink[self._offsets[k]:self._offsets[k + 1]]
@@ -125,6 +146,7 @@ class WipingOperator(Operator):
             memory[CORRECTIONS] += cause != 3
             memory[[PHASE, LEG, PASSES]] = LIFT, 1, 0
             memory[[X, Y]] = felt[:2]
+            memory[[ROUTE_X, ROUTE_Y]] = felt[:2]
             if not clean:
                 memory[STROKE] = int(np.argmax([self._stroke_ink(ink, k).sum()
                                                 for k in range(len(self.strokes))]))
@@ -135,7 +157,7 @@ class WipingOperator(Operator):
         hover_z = self.board_z + p.hover
         phase = int(memory[PHASE])
         if phase == LIFT:  # off the board first (no dragging), then above the stroke start
-            start, _ = self._span(int(memory[STROKE]))
+            start = self._start(memory)
             if felt[2] < self.board_z + 0.5 * p.hover:
                 goal = np.r_[felt[:2], felt[2] + p.max_step]
             else:
@@ -147,10 +169,9 @@ class WipingOperator(Operator):
             if w[2] > p.contact_force:
                 memory[PHASE], memory[Z] = WIPE, felt[2] - 0.008
                 memory[[X, Y]] = felt[:2]
-            start, _ = self._span(int(memory[STROKE]))
-            goal = np.r_[start, memory[Z]]
+            goal = np.r_[self._start(memory), memory[Z]]
         elif phase == WIPE:
-            goal = self._wipe(w, felt, ink, memory)
+            goal = (self._wipe if self.lines is None else self._sweep)(w, felt, ink, memory)
         elif phase == RISE:
             goal = np.r_[felt[:2], min(felt[2] + 0.01, hover_z)]
             if felt[2] > hover_z - 0.005:
@@ -180,6 +201,25 @@ class WipingOperator(Operator):
             memory[PASSES] += 1
             if not np.any(self._stroke_ink(ink, k) > 0) or memory[PASSES] >= p.max_passes:
                 memory[PHASE] = RISE
+        return np.r_[xy, memory[Z]]
+
+    def _sweep(self, w, felt, ink, memory) -> np.ndarray:
+        """Along the route's lines, pressed like ``_wipe``; a cycle done, the lines again in
+        reverse while ink is left (the clean board rises in ``decide``), at most
+        ``max_passes`` cycles."""
+        p = self.params
+        memory[Z] += p.press_gain * float(np.clip(w[2] - p.target_force, -10, 10))
+        route = self._route(memory)
+        leg = min(int(memory[LEG]), len(route) - 1)
+        xy, arrived = slide_toward(memory[[X, Y]], route[leg], felt[:2], p.wipe_step, p.max_lead)
+        memory[[X, Y]] = xy
+        if arrived:
+            memory[LEG] = leg + 1
+            if leg + 1 == len(route):
+                memory[PASSES] += 1
+                memory[LEG] = 1  # the reversed route starts where this one ended
+                if memory[PASSES] >= p.max_passes:
+                    memory[PHASE] = RISE
         return np.r_[xy, memory[Z]]
 
     def _release(self, t, memory, target):

@@ -1,6 +1,7 @@
-"""How a wiping pass moves the eraser (R28 wiping): the ends of a pass over a stroke and the
-felt-following step along it. Shared by the scripted expert (``wiping``) and the scripted
-operator (``wiping_operator``), which therefore need not import each other."""
+"""How a wiping pass moves the eraser (R28 wiping): the ends of a pass over a stroke, the
+route of a sweep over the ink region's lines and the felt-following step along them. Shared
+by the scripted experts (``wiping``, ``wiping_sweeps``) and the scripted operator
+(``wiping_operator``), which therefore need not import each other."""
 
 from __future__ import annotations
 
@@ -31,3 +32,17 @@ def slide_toward(xy, goal, felt_xy, step: float = 0.005,
         xy = felt_xy + lead * (max_lead / np.linalg.norm(lead))
     arrived = np.linalg.norm(goal - xy) < 1e-6 and np.linalg.norm(goal - felt_xy) < 0.01
     return xy, bool(arrived)
+
+
+def sweep_route(lines, felt_xy) -> list[np.ndarray]:
+    """The waypoints of one boustrophedon cycle over ``lines`` (pairs of ends, in order
+    across the region, wiping_sweeps.sweep_lines), from the outer line and the end nearer
+    ``felt_xy``."""
+    if abs(felt_xy[1] - lines[-1][0][1]) < abs(felt_xy[1] - lines[0][0][1]):
+        lines = lines[::-1]
+    forward = abs(felt_xy[0] - lines[0][0][0]) <= abs(felt_xy[0] - lines[0][1][0])
+    points = []
+    for a, b in lines:
+        points += [a, b] if forward else [b, a]
+        forward = not forward
+    return points

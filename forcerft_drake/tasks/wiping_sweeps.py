@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from forcerft_drake.tasks.base import InitialState, ScriptedController
-from forcerft_drake.tasks.wiping_passes import slide_toward
+from forcerft_drake.tasks.wiping_passes import slide_toward, sweep_route
 
 BAND = 0.035  # m between lines: the felt's 40 mm short side, less an overlap for the yaw
 OVERRUN = 0.03  # m past the region's ends: a cell at the edge slides the felt's full length
@@ -75,17 +75,7 @@ class SweepingController(ScriptedController):
     def _route(self, felt_xy) -> list[np.ndarray]:
         """The waypoints of one cycle, boustrophedon, from the line and end nearer
         ``felt_xy``, or from the first line's start (corner)."""
-        lines = self.lines
-        if self.start == "corner":
-            felt_xy = lines[0][0]
-        if abs(felt_xy[1] - lines[-1][0][1]) < abs(felt_xy[1] - lines[0][0][1]):
-            lines = lines[::-1]
-        forward = abs(felt_xy[0] - lines[0][0][0]) <= abs(felt_xy[0] - lines[0][1][0])
-        points = []
-        for a, b in lines:
-            points += [a, b] if forward else [b, a]
-            forward = not forward
-        return points
+        return sweep_route(self.lines, self.lines[0][0] if self.start == "corner" else felt_xy)
 
     def decide(self, t, s, w, memory, context):
         felt = self.felt_from_tcp(s)
