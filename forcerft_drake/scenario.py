@@ -140,7 +140,8 @@ class ExpertSection:
     # after sliding pressed to the ink region's centre (centre); tasks/wiping.py, FINISHES.
     finish: str = "in_place"
     # Wiping: stroke by stroke, with the three keys above (strokes), or in overlapping lines
-    # over the whole ink region (sweeps); tasks/wiping.py, WIPES.
+    # over the whole ink region (sweeps); tasks/wiping.py, WIPES. With sweeps the scripted
+    # operator corrects along the same lines (tasks/wiping_operator.py).
     wipe: str = "strokes"
     # Wiping, with wipe: sweeps: from the line and end nearer the start (nearest) or always
     # from the region's -x end of its -y line (corner); tasks/wiping_sweeps.py, SWEEP_STARTS.
