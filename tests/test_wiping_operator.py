@@ -13,7 +13,7 @@ from pydrake.systems.sensors import ImageRgb8U
 from forcerft_drake.tasks import make_task
 from forcerft_drake.tasks.wiping import EraserGrasp
 from forcerft_drake.tasks.wiping_detector import WipingDetector
-from forcerft_drake.tasks.wiping_operator import WipingOperator, WipingOperatorParams
+from forcerft_drake.tasks.wiping_operator import MEMORY_SIZE, WipingOperator, WipingOperatorParams
 
 TASK = make_task("wiping")
 INIT = TASK.sample_initial_state(1000)
@@ -181,7 +181,7 @@ def test_a_sweeps_expert_s_operator_corrects_along_the_sweep_lines():
                               lines=lines)
     context = operator.CreateDefaultContext()
     operator.GetInputPort("ink").FixValue(context, np.ones(cells))
-    memory = np.zeros(len(context.get_discrete_state(0).value()))[-19:]
+    memory = np.zeros(MEMORY_SIZE)
     felt = np.r_[start_xy, REST_Z]
     target, in_control, pressed = None, False, []
     for k in range(int(40.0 / operator.period)):
